@@ -1,0 +1,33 @@
+cmake_minimum_required(VERSION 3.8)
+project(ros2_pilco_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(std_msgs REQUIRED)
+
+set(msg_files
+  "msg/NamedArray.msg"
+  "msg/Policy.msg"
+  "msg/GPModel.msg"
+  "msg/TrackerStatus.msg"
+  "msg/LearnerStatus.msg"
+)
+set(srv_files
+  "srv/Retrain.srv"
+)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  ${msg_files}
+  ${srv_files}
+  DEPENDENCIES std_msgs
+)
+
+# Building against the PyPI ROS 2 wheels (not /opt/ros): their exported CMake
+# targets carry include paths of the machine they were built on. Rewrite them.
+if(ROS2_PILCO_FIX_WHEEL_INCLUDES)
+  include(cmake/fix_wheel_includes.cmake)
+  ros2_pilco_fix_wheel_includes()
+endif()
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()

@@ -1,0 +1,12 @@
+# Learner progress on /pilco/learner/status.
+std_msgs/Header header
+uint32 session
+uint32 trial
+string phase                  # idle | random_trial | warm_start_trial | policy_trial | variance_trial | training_model | optimising_policy | operating | error
+uint64 data_points
+float64[] trial_costs         # total cost of every trial of this session so far
+float64 last_model_seconds
+float64 last_policy_seconds
+float64 sigma_pi
+bool solved
+string message

@@ -1,0 +1,1 @@
+"""Pure PILCO / A-PILCO core: no ROS imports anywhere below this package."""
