@@ -1,0 +1,201 @@
+"""The PILCO learning steps of Algorithm 3.1, shared by the offline loop and the learner node.
+
+``PilcoSession`` holds the data of a learning session, the GP dynamics model
+and the policy, and performs the two learning steps: (2) train the GP model on
+all data (evidence maximisation, Section 2-2-3; sparse above M points,
+Section 3-5-3) and (3) optimise the policy through the moment-matching rollout
+(Section 3-3-3). Applying the policy to a system (step 4) is the caller's job:
+the simulated loop in :mod:`ros2_pilco.core.offline` or the ROS learner node.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+import numpy as np
+
+from ros2_pilco.core import controllers
+from ros2_pilco.core.cost import CostSpec, cartpole_cost, point_cost, quadratic_target_cost
+from ros2_pilco.core.dataset import Dataset
+from ros2_pilco.core.features import StateLayout
+from ros2_pilco.core.gp import GPHyper, GPPosterior
+from ros2_pilco.core.policy import Policy
+from ros2_pilco.core.rollout import RolloutSpec
+from ros2_pilco.core.scenario import Scenario
+from ros2_pilco.core.trig import augment
+
+log = logging.getLogger(__name__)
+
+
+# ------------------------------------------------------------------ scenario -> core objects
+def state_layout(scn: Scenario) -> StateLayout:
+    return StateLayout(scn.state_dim, tuple(scn.angle_idx))
+
+
+def cost_spec(scn: Scenario) -> CostSpec:
+    """The scenario's saturating cost (Eqs. (3-68)-(3-71))."""
+    c = scn.cost
+    if c.type == "cartpole":
+        return cartpole_cost(width=c.width, l=c.pole_length)
+    lay = state_layout(scn)
+    if len(c.target) == lay.full_dim:  # given on the trig-augmented state z = [x, sin, cos]
+        target = [v if float(w) > 0 else None for v, w in zip(c.target, c.weights)]
+        return quadratic_target_cost(target, [float(w) for w in c.weights], width=c.width, angle_idx=lay.angle_idx)
+    if len(c.target) != lay.state_dim:
+        raise ValueError(f"cost.target must have {lay.state_dim} (state) or {lay.full_dim} (augmented) entries")
+    listed = [v is not None and float(w) > 0 for v, w in zip(c.target, c.weights)]
+    target: list[float | None] = [float(v) if ok and i not in lay.angle_idx else None
+                                  for i, (v, ok) in enumerate(zip(c.target, listed))]
+    weights = [float(w) if target[i] is not None else 0.0 for i, w in enumerate(c.weights)]
+    for i in lay.angle_idx:  # an angle's target enters through (sin, cos): |e^{ia} - e^{it}|^2
+        on = listed[i]
+        target += [float(np.sin(c.target[i])), float(np.cos(c.target[i]))] if on else [None, None]
+        weights += [float(c.weights[i]) if on else 0.0] * 2
+    return quadratic_target_cost(target, weights, width=c.width, angle_idx=lay.angle_idx)
+
+
+def rollout_spec(scn: Scenario) -> RolloutSpec:
+    u_max = (float(scn.controller.u_max),) * scn.control_dim
+    return RolloutSpec(state_layout(scn), u_max, cost_spec(scn), int(scn.horizon))
+
+
+def initial_policy(scn: Scenario, rng: np.random.Generator, sigma_pi: float | None = None) -> Policy:
+    """A fresh controller initialised as Eq. (4-1), acting on the input features."""
+    lay = state_layout(scn)
+    cs = scn.controller
+    m0, s0 = augment(scn.initial_state.mu0, scn.initial_state.sigma0, lay.angle_idx)
+    fi = lay.feature_idx
+    mu, S = m0[fi], s0[np.ix_(fi, fi)]
+    n_orig = lay.state_dim - lay.n_angles
+    ell = np.full(lay.feature_dim, cs.lengthscale_original)
+    ell[n_orig:] = cs.lengthscale_augmented
+    f = scn.control_dim
+    sigma = float(cs.noise_std if sigma_pi is None else sigma_pi)
+    if cs.type == "linear":
+        params = controllers.init_linear(lay.feature_dim, f, rng)
+    elif cs.type == "rbf":
+        params = controllers.init_rbf(cs.num_basis, mu, S, f, rng, ell=ell)
+    else:
+        params = controllers.init_gp_controller(cs.num_basis, mu, S, f, rng, ell=ell, noise_std=sigma)
+    return Policy(params, lay, (float(cs.u_max),) * f, sigma_pi=sigma)
+
+
+def with_sigma_pi(policy: Policy, sigma_pi: float) -> Policy:
+    """The same controller with a new fixed σ_ε,π (GP controller, Eq. (3-49))."""
+    params = policy.params
+    if isinstance(params, controllers.GPControllerParams):
+        params = params._replace(log_sn=np.full(np.shape(params.log_sn), np.log(sigma_pi)))
+    return Policy(params, policy.layout, policy.u_max, sigma_pi=float(sigma_pi))
+
+
+def is_solved(scn: Scenario, states: np.ndarray) -> bool:
+    """The scenario's success criterion over the last ``window`` seconds of a trajectory."""
+    states = np.asarray(states, dtype=float)
+    k = max(1, int(round(scn.success.window / scn.dt)))
+    tail = states[-k:]
+    for i, (target, tol) in enumerate(zip(scn.success.target, scn.success.tolerance)):
+        if target is None or tol is None:
+            continue
+        err = tail[:, i] - target
+        if i in scn.angle_idx:
+            err = (err + np.pi) % (2 * np.pi) - np.pi
+        if np.any(np.abs(err) > tol):
+            return False
+    return True
+
+
+# ------------------------------------------------------------------ the session
+class PilcoSession:
+    """Data, model and policy of one learning session, and the two learning steps."""
+
+    def __init__(self, scenario: Scenario, *, rng: np.random.Generator, sigma_pi: float | None = None,
+                 dataset: Dataset | None = None, policy: Policy | None = None) -> None:
+        self.scenario = scenario
+        self.rng = rng
+        self.layout = state_layout(scenario)
+        self.spec = rollout_spec(scenario)
+        self.cost = self.spec.cost
+        self.dataset = dataset if dataset is not None else Dataset(scenario.state_dim, scenario.control_dim, scenario.dt)
+        if policy is None:
+            policy = initial_policy(scenario, rng, sigma_pi)
+        elif sigma_pi is not None:
+            policy = with_sigma_pi(policy, sigma_pi)
+        self.policy: Policy = policy
+        self.model: GPPosterior | None = None
+        self.hyper: GPHyper | None = None
+        self.trials: list[dict[str, Any]] = []
+
+    @property
+    def sigma_pi(self) -> float:
+        return self.policy.sigma_pi
+
+    # -- data ------------------------------------------------------------------------
+    def random_action(self) -> np.ndarray:
+        """u ~ U(-u_max, u_max) (Algorithm 3.1, step 1)."""
+        u_max = np.asarray(self.policy.u_max)
+        return self.rng.uniform(-u_max, u_max)
+
+    def add_trial(self, observations: np.ndarray, actions: np.ndarray, kind: str = "policy") -> int:
+        """Record a trial's measured states [H+1, D] and actions [H, F]; returns its trial id."""
+        tid = self.dataset.add_trial(observations, actions)
+        self.trials.append({"trial_id": tid, "kind": kind, "steps": int(np.shape(actions)[0])})
+        return tid
+
+    def trial_cost(self, states: np.ndarray) -> float:
+        """Total cost of a trajectory [T+1, D], summed over t = 1..T (as J in Eq. (3-3))."""
+        return float(np.sum(point_cost(self.cost, np.asarray(states, dtype=float)[1:])))
+
+    def is_solved(self, states: np.ndarray) -> bool:
+        return is_solved(self.scenario, states)
+
+    # -- learning steps ------------------------------------------------------------------
+    def train_model(self) -> dict[str, Any]:
+        """Step 2: ML-II GP training on all data (warm-started), then the (sparse) posterior."""
+        from ros2_pilco.core.backend import enable_jax_x64
+
+        enable_jax_x64()
+        from ros2_pilco.core.gp_training import train_gp
+        from ros2_pilco.core.sparse import make_posterior
+
+        start = time.perf_counter()
+        X, Y = self.dataset.training_data(self.layout.angle_idx)
+        ls = self.scenario.learning
+        restarts = ls.gp_restarts if self.hyper is None else min(1, ls.gp_restarts)
+        hyp, info = train_gp(X, Y, rng=self.rng, restarts=restarts, max_iter=ls.gp_train_iters, init=self.hyper)
+        post = make_posterior(X, Y, hyp, max_points=ls.max_pseudo_inputs, rng=self.rng,
+                              optimise=X.shape[0] > ls.max_pseudo_inputs)
+        self.hyper, self.model = hyp, post
+        seconds = time.perf_counter() - start
+        return {"seconds": seconds, "n": int(X.shape[0]), "points": int(post.X.shape[0]),
+                "nlml": [float(v) for v in np.atleast_1d(info.get("nlml", []))],
+                "noise_std": [float(v) for v in np.exp(np.asarray(hyp.log_sn))]}
+
+    def optimise_policy(self, progress=None) -> dict[str, Any]:
+        """Step 3: minimise the predicted expected return; keep the old policy on failure."""
+        from ros2_pilco.core.policy_search import PolicySearchError, optimise_policy
+
+        if self.model is None:
+            raise RuntimeError("train_model() must run before optimise_policy()")
+        scn = self.scenario
+        try:
+            res = optimise_policy(self.policy.params, self.model, scn.initial_state.mu0, scn.initial_state.sigma0,
+                                  self.spec, max_iter=scn.learning.policy_iters, progress=progress)
+        except PolicySearchError as exc:
+            log.error("policy search failed, keeping the previous policy: %s", exc)
+            return {"seconds": 0.0, "predicted_cost": float("nan"), "ok": False, "message": str(exc)}
+        self.policy = Policy(res.policy, self.layout, self.policy.u_max, self.policy.sigma_pi)
+        return {"seconds": res.seconds, "predicted_cost": res.predicted_cost, "initial_cost": res.initial_cost,
+                "iterations": res.iterations, "evaluations": res.evaluations, "ok": True, "message": res.message}
+
+    def model_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """(arrays, meta) of the GP model for persistence and the GPModel message."""
+        if self.model is None:
+            raise RuntimeError("no model trained yet")
+        m = self.model
+        arrays = {"X": np.asarray(m.X), "beta": np.asarray(m.beta), "iK": np.asarray(m.iK),
+                  "log_ell": np.asarray(m.log_ell), "log_sf": np.asarray(m.log_sf), "log_sn": np.asarray(m.log_sn)}
+        meta = {"state_dim": self.layout.state_dim, "angle_idx": list(self.layout.angle_idx),
+                "action_dim": self.scenario.control_dim, "sigma_pi": self.sigma_pi}
+        return arrays, meta

@@ -1,0 +1,95 @@
+"""Gradient-based policy search (Section 3-3-3, Eqs. (3-67), (3-74)-(3-78)).
+
+The expected return of the moment-matching rollout is differentiated by JAX
+(reverse mode through ``lax.scan``, which is exactly the chain rule of
+Eqs. (3-74)-(3-78)) and minimised with scipy's L-BFGS-B. Non-finite values
+never reach the optimiser: they are reported as a large cost with a zero
+gradient, the best finite iterate is kept, and a search that never saw a
+finite value fails loudly so the caller keeps its previous policy.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from scipy.optimize import minimize
+
+from ros2_pilco.core import controllers
+from ros2_pilco.core.gp import GPPosterior
+from ros2_pilco.core.rollout import RolloutSpec, expected_return
+
+log = logging.getLogger(__name__)
+
+
+class PolicySearchError(RuntimeError):
+    """The policy search produced no finite objective value."""
+
+
+@dataclass(frozen=True)
+class PolicySearchResult:
+    policy: controllers.ControllerParams
+    predicted_cost: float  # expected return J of the returned policy
+    initial_cost: float
+    iterations: int
+    evaluations: int
+    seconds: float
+    message: str
+
+
+def value_and_grad_fn(like: controllers.ControllerParams, spec: RolloutSpec) -> Callable:
+    """A jitted ``(vec, model, m0, s0) -> (J, dJ/dvec)`` for policies shaped like ``like``."""
+    import jax
+
+    def objective(vec, model, m0, s0):
+        return expected_return(controllers.unflatten(vec, like), model, m0, s0, spec)
+
+    return jax.jit(jax.value_and_grad(objective))
+
+
+def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m0: np.ndarray,
+                    s0: np.ndarray, spec: RolloutSpec, *, max_iter: int = 150,
+                    progress: Callable[[str], None] | None = None) -> PolicySearchResult:
+    """Minimise J(ψ) from ``policy0``; returns the best finite policy found."""
+    import jax.numpy as jnp
+
+    from ros2_pilco.core.backend import enable_jax_x64
+
+    enable_jax_x64()
+    start = time.perf_counter()
+    fg = value_and_grad_fn(policy0, spec)
+    jmodel = GPPosterior(*(None if a is None else jnp.asarray(a) for a in model))
+    jm0, js0 = jnp.asarray(m0, dtype=float), jnp.asarray(s0, dtype=float)
+    best = {"f": np.inf, "x": None}
+    count = {"n": 0}
+
+    def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
+        count["n"] += 1
+        f, g = fg(jnp.asarray(x), jmodel, jm0, js0)
+        f, g = float(f), np.asarray(g, dtype=float)
+        if not (np.isfinite(f) and np.all(np.isfinite(g))):
+            return 1e6, np.zeros_like(x)
+        if f < best["f"]:
+            best["f"], best["x"] = f, np.array(x)
+        return f, g
+
+    x0 = controllers.flatten(policy0)
+    f0, _ = fun(x0)
+    it = {"k": 0}
+
+    def callback(xk: np.ndarray) -> None:
+        it["k"] += 1
+        if progress is not None and it["k"] % 25 == 0:
+            progress(f"policy search iteration {it['k']}: J = {best['f']:.4f}")
+
+    res = minimize(fun, x0, jac=True, method="L-BFGS-B", callback=callback,
+                   options={"maxiter": int(max_iter), "maxcor": 20})
+    if best["x"] is None:
+        raise PolicySearchError("policy search saw no finite expected return (model or policy ill-conditioned)")
+    policy = controllers.unflatten(best["x"], policy0)
+    return PolicySearchResult(policy=policy, predicted_cost=best["f"], initial_cost=f0,
+                              iterations=int(res.nit), evaluations=count["n"],
+                              seconds=time.perf_counter() - start, message=str(res.message))

@@ -1,0 +1,123 @@
+"""Long-term prediction: chain the Gaussian blocks over the horizon (Eqs. (3-9), (3-30)).
+
+One step maps the state distribution ``p(x_t) = N(m, s)`` to ``p(x_{t+1})``:
+
+1. augment the state with sin/cos of its angles (Appendix A-1);
+2. push the *measured* state (state plus observation noise, as the controller
+   only sees measurements, Eq. (3-2)) through the controller (Section 3-3-1)
+   and the saturation (Section 3-3-2), giving the joint ``p(x_t, u_t)``
+   (Eq. (3-31));
+3. moment-match the GP dynamics at ``[features(x_t), u_t]`` (Section 3-2-1)
+   and update ``m_{t+1} = m + E[Δ]``,
+   ``s_{t+1} = s + cov[Δ] + cov[x, Δ] + cov[Δ, x]`` (Eq. (3-9)).
+
+:func:`propagate` is written against ``xp`` (NumPy or JAX); :func:`rollout`
+and :func:`expected_return` use ``jax.lax.scan`` and are for the learner only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ros2_pilco.core import controllers
+from ros2_pilco.core.backend import xp_of
+from ros2_pilco.core.cost import CostSpec, expected_cost
+from ros2_pilco.core.features import StateLayout
+from ros2_pilco.core.gp import GPPosterior
+from ros2_pilco.core.gp_moments import gp_moments
+from ros2_pilco.core.saturation import saturation_moments
+from ros2_pilco.core.trig import augment
+from ros2_pilco.core.types import Array
+
+
+@dataclass(frozen=True, eq=False)
+class RolloutSpec:
+    """Static settings of a rollout (hashable by identity, so usable as a jit static arg)."""
+
+    layout: StateLayout
+    u_max: tuple[float, ...]
+    cost: CostSpec
+    horizon: int
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1:
+            raise ValueError(f"horizon must be >= 1 step, got {self.horizon}")
+        if not self.u_max or any(not (u > 0 and np.isfinite(u)) for u in self.u_max):
+            raise ValueError(f"u_max must be positive and finite per action, got {self.u_max}")
+        if self.cost.state_dim != self.layout.state_dim:
+            raise ValueError(f"cost expects state dim {self.cost.state_dim}, layout has {self.layout.state_dim}")
+
+    @property
+    def action_dim(self) -> int:
+        return len(self.u_max)
+
+
+def _block(a: Array, b: Array, c: Array, xp) -> Array:
+    """[[a, b], [b^T, c]]."""
+    return xp.concatenate([xp.concatenate([a, b], axis=1), xp.concatenate([b.T, c], axis=1)], axis=0)
+
+
+def observation_variance(model: GPPosterior) -> Array:
+    """Per-state measurement-noise variance implied by the model: sn^2 / 2.
+
+    The GP targets are differences of two noisy measurements (Eq. (3-4)), so
+    their noise variance is twice the measurement-noise variance (as in the
+    PILCO toolbox's propagate).
+    """
+    xp = xp_of(model.log_sn)
+    return xp.exp(2.0 * model.log_sn) / 2.0
+
+
+def propagate(m: Array, s: Array, model: GPPosterior, policy: controllers.ControllerParams,
+              spec: RolloutSpec) -> tuple[Array, Array]:
+    """One step ``N(m, s) -> N(m_next, s_next)``; m: [D], s: [D, D]."""
+    xp = xp_of(m, s, model.X, *policy)
+    lay = spec.layout
+    d, dz, f = lay.state_dim, lay.full_dim, spec.action_dim
+    fi = lay.feature_idx
+    # 1. true and measured augmented state (Appendix A-1)
+    mz, sz = augment(m, s, lay.angle_idx)
+    _, szn = augment(m, s + xp.diag(observation_variance(model)), lay.angle_idx)
+    # 2. controller on the measured features, then saturation (Eqs. (3-32), (3-54)-(3-66))
+    pi = controllers.moments(policy, mz[fi], szn[fi][:, fi])
+    u = saturation_moments(pi.mean, pi.cov, xp.asarray(spec.u_max))
+    q = szn[:, fi] @ (pi.io @ u.io)  # cov[z, u] = cov[z, features] C_pi C_sat, Eq. (3-65)
+    mj = xp.concatenate([mz, u.mean])  # joint p(z_t, u_t), Eq. (3-31)
+    sj = _block(sz, q, u.cov, xp)
+    # 3. GP moment matching at [features, u] and the state update (Eq. (3-9))
+    gi = np.concatenate([fi, dz + np.arange(f)])
+    delta = gp_moments(model, mj[gi], sj[gi][:, gi])
+    c = sj[:d][:, gi] @ delta.io  # cov[x_t, Δ], Eq. (3-29)
+    s_next = s + delta.cov + c + c.T
+    return m + delta.mean, 0.5 * (s_next + s_next.T)
+
+
+def rollout(policy: controllers.ControllerParams, model: GPPosterior, m0: Array, s0: Array,
+            spec: RolloutSpec, *, checkpoint: bool = True):
+    """Predicted state distributions and expected costs over the horizon (JAX).
+
+    Returns (means [H+1, D], covs [H+1, D, D], cost means [H], cost variances [H]).
+    ``checkpoint`` recomputes each step in the backward pass instead of storing
+    its intermediates (memory O(H) states instead of O(H n^2)).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    def step(carry, _):
+        m, s = carry
+        m1, s1 = propagate(m, s, model, policy, spec)
+        c, v = expected_cost(spec.cost, m1, s1)
+        return (m1, s1), (m1, s1, c, v)
+
+    body = jax.checkpoint(step) if checkpoint else step
+    m0, s0 = jnp.asarray(m0, dtype=float), jnp.asarray(s0, dtype=float)
+    _, (ms, ss, cs, vs) = jax.lax.scan(body, (m0, s0), None, length=spec.horizon)
+    return jnp.concatenate([m0[None], ms]), jnp.concatenate([s0[None], ss]), cs, vs
+
+
+def expected_return(policy: controllers.ControllerParams, model: GPPosterior, m0: Array, s0: Array,
+                    spec: RolloutSpec) -> Array:
+    """J = sum_{t=1..H} E[c(x_t)] (Eq. (3-3)); the t = 0 term does not depend on the policy."""
+    return rollout(policy, model, m0, s0, spec)[2].sum()
