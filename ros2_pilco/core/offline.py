@@ -15,9 +15,8 @@ from typing import Any, Callable
 import numpy as np
 
 from ros2_pilco import __version__
-from ros2_pilco.core.noise import NoiseSchedule, make_noise
 from ros2_pilco.core.persistence import save_artifact, save_dataset
-from ros2_pilco.core.pilco import PilcoSession
+from ros2_pilco.core.pilco import PilcoSession, measurement_noise
 from ros2_pilco.core.plants import make_plant, rollout_trial
 from ros2_pilco.core.scenario import Scenario
 
@@ -31,8 +30,7 @@ class SimulatedSystem:
         self.scn = scn
         self.rng = rng
         self.plant = make_plant(scn.plant.name, **dict(scn.plant.params))
-        self.noise = make_noise(scn.noise.kind, scn.noise.std, **dict(scn.noise.params))
-        self.schedule = NoiseSchedule.parse([[0.0, scn.noise.std], *scn.noise.schedule]) if scn.noise.schedule else None
+        self.noise, self.schedule = measurement_noise(scn)
         self.clock = 0.0  # simulated seconds of interaction so far (the schedule runs on it)
 
     def run(self, policy_fn: Callable[[np.ndarray, float], np.ndarray], horizon: int | None = None) -> dict[str, np.ndarray]:

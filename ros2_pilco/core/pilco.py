@@ -21,6 +21,7 @@ from ros2_pilco.core.cost import CostSpec, cartpole_cost, point_cost, quadratic_
 from ros2_pilco.core.dataset import Dataset
 from ros2_pilco.core.features import StateLayout
 from ros2_pilco.core.gp import GPHyper, GPPosterior
+from ros2_pilco.core.noise import NoiseModel, NoiseSchedule, make_noise
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.rollout import RolloutSpec
 from ros2_pilco.core.scenario import Scenario
@@ -54,6 +55,13 @@ def cost_spec(scn: Scenario) -> CostSpec:
         target += [float(np.sin(c.target[i])), float(np.cos(c.target[i]))] if on else [None, None]
         weights += [float(c.weights[i]) if on else 0.0] * 2
     return quadratic_target_cost(target, weights, width=c.width, angle_idx=lay.angle_idx)
+
+
+def measurement_noise(scn: Scenario) -> tuple[NoiseModel, NoiseSchedule | None]:
+    """The scenario's measurement-noise model (Eq. (3-2)) and its σ schedule (None if constant)."""
+    noise = make_noise(scn.noise.kind, scn.noise.std, **dict(scn.noise.params))
+    schedule = NoiseSchedule.parse([scn.noise.std, *scn.noise.schedule]) if scn.noise.schedule else None
+    return noise, schedule
 
 
 def rollout_spec(scn: Scenario) -> RolloutSpec:
