@@ -40,21 +40,9 @@ def cost_spec(scn: Scenario) -> CostSpec:
     c = scn.cost
     if c.type == "cartpole":
         return cartpole_cost(width=c.width, l=c.pole_length)
-    lay = state_layout(scn)
-    if len(c.target) == lay.full_dim:  # given on the trig-augmented state z = [x, sin, cos]
-        target = [v if float(w) > 0 else None for v, w in zip(c.target, c.weights)]
-        return quadratic_target_cost(target, [float(w) for w in c.weights], width=c.width, angle_idx=lay.angle_idx)
-    if len(c.target) != lay.state_dim:
-        raise ValueError(f"cost.target must have {lay.state_dim} (state) or {lay.full_dim} (augmented) entries")
-    listed = [v is not None and float(w) > 0 for v, w in zip(c.target, c.weights)]
-    target: list[float | None] = [float(v) if ok and i not in lay.angle_idx else None
-                                  for i, (v, ok) in enumerate(zip(c.target, listed))]
-    weights = [float(w) if target[i] is not None else 0.0 for i, w in enumerate(c.weights)]
-    for i in lay.angle_idx:  # an angle's target enters through (sin, cos): |e^{ia} - e^{it}|^2
-        on = listed[i]
-        target += [float(np.sin(c.target[i])), float(np.cos(c.target[i]))] if on else [None, None]
-        weights += [float(c.weights[i]) if on else 0.0] * 2
-    return quadratic_target_cost(target, weights, width=c.width, angle_idx=lay.angle_idx)
+    target = [v if v is not None and float(w) > 0 else None for v, w in zip(c.target, c.weights)]
+    angles = tuple(scn.angle_idx) if c.augment_angles else ()  # target on z = [x, sin, cos] (App. A-1)
+    return quadratic_target_cost(target, [float(w) for w in c.weights], width=c.width, angle_idx=angles)
 
 
 def measurement_noise(scn: Scenario) -> tuple[NoiseModel, NoiseSchedule | None]:
@@ -96,22 +84,6 @@ def with_sigma_pi(policy: Policy, sigma_pi: float) -> Policy:
     if isinstance(params, controllers.GPControllerParams):
         params = params._replace(log_sn=np.full(np.shape(params.log_sn), np.log(sigma_pi)))
     return Policy(params, policy.layout, policy.u_max, sigma_pi=float(sigma_pi))
-
-
-def is_solved(scn: Scenario, states: np.ndarray) -> bool:
-    """The scenario's success criterion over the last ``window`` seconds of a trajectory."""
-    states = np.asarray(states, dtype=float)
-    k = max(1, int(round(scn.success.window / scn.dt)))
-    tail = states[-k:]
-    for i, (target, tol) in enumerate(zip(scn.success.target, scn.success.tolerance)):
-        if target is None or tol is None:
-            continue
-        err = tail[:, i] - target
-        if i in scn.angle_idx:
-            err = (err + np.pi) % (2 * np.pi) - np.pi
-        if np.any(np.abs(err) > tol):
-            return False
-    return True
 
 
 # ------------------------------------------------------------------ the session
@@ -156,7 +128,8 @@ class PilcoSession:
         return float(np.sum(point_cost(self.cost, np.asarray(states, dtype=float)[1:])))
 
     def is_solved(self, states: np.ndarray) -> bool:
-        return is_solved(self.scenario, states)
+        """The scenario's success criterion over the last ``success.window`` seconds."""
+        return self.scenario.success.is_solved(states, self.scenario.dt, self.scenario.angle_idx)
 
     # -- learning steps ------------------------------------------------------------------
     def train_model(self) -> dict[str, Any]:

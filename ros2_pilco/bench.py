@@ -1,0 +1,113 @@
+"""`ros2-pilco bench`: speed figures of the learner's hot paths and of the controller.
+
+Each figure is printed for people and as one JSON line (``{"bench": ...}``)
+for machines. Targets are reported beside the measurement, never asserted.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+from ros2_pilco.core.scenario import load_scenario
+
+
+def _emit(record: dict[str, Any], text: str) -> None:
+    print(text, flush=True)
+    print(json.dumps({"bench": record.pop("bench"), **record}), flush=True)
+
+
+def _best_of(fn: Callable[[], Any], repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def _cartpole_data(n: int, rng: np.random.Generator):
+    """n transitions of the cart-pole under random actions (trials of H = 40 from x0 ~ N(0, 0.1^2 I))."""
+    from ros2_pilco.core.pilco import PilcoSession
+    from ros2_pilco.core.offline import SimulatedSystem
+
+    scn = load_scenario("cartpole").with_overrides({"controller.type": "rbf"})
+    session = PilcoSession(scn, rng=rng)
+    system = SimulatedSystem(scn, rng)
+    while session.dataset.n < n:
+        traj = system.run(lambda y, t: session.random_action())
+        session.add_trial(traj["observations"], traj["actions"], "random")
+    X, Y = session.dataset.training_data(session.layout.angle_idx)
+    return scn, session, X[:n], Y[:n]
+
+
+def bench_rollout(n: int, repeat: int) -> None:
+    import jax.numpy as jnp
+
+    from ros2_pilco.core import controllers
+    from ros2_pilco.core.gp import GPHyper, posterior
+    from ros2_pilco.core.policy_search import value_and_grad_fn
+
+    rng = np.random.default_rng(0)
+    scn, session, X, Y = _cartpole_data(n, rng)
+    e, d = Y.shape[1], X.shape[1]
+    hyp = GPHyper(np.log(np.std(X, 0))[None].repeat(e, 0), np.log(np.std(Y, 0)), np.log(np.std(Y, 0) / 10))
+    post = posterior(X, Y, hyp)
+    pol = session.policy.params
+    fg = value_and_grad_fn(pol, session.spec)
+    args = (jnp.asarray(controllers.flatten(pol)), type(post)(*(jnp.asarray(a) for a in post)),
+            jnp.asarray(scn.initial_state.mu0), jnp.asarray(scn.initial_state.sigma0))
+    t0 = time.perf_counter()
+    fg(*args)[1].block_until_ready()
+    compile_s = time.perf_counter() - t0
+    best = _best_of(lambda: fg(*args)[1].block_until_ready(), repeat)
+    _emit({"bench": "rollout_value_grad", "n": n, "horizon": scn.horizon, "basis": len(pol.centres),
+           "seconds": best, "compile_seconds": compile_s, "target_seconds": 0.3 if n == 300 else None},
+          f"rollout value+grad  n={n:4d} H={scn.horizon} RBF-{len(pol.centres)}: {best:.3f} s "
+          f"(compile {compile_s:.1f} s){'  target <= 0.3 s' if n == 300 else ''}")
+
+
+def bench_gp_training(n: int, repeat: int, max_iter: int) -> None:
+    from ros2_pilco.core.gp_training import train_gp
+
+    rng = np.random.default_rng(1)
+    _, _, X, Y = _cartpole_data(n, rng)
+    res = {}
+    for batched in (True, False):
+        train_gp(X[:50], Y[:50], rng=rng, restarts=0, max_iter=2, batched=batched)  # compile small shapes once
+        res[batched] = _best_of(lambda: train_gp(X, Y, rng=np.random.default_rng(2), restarts=0,
+                                                 max_iter=max_iter, batched=batched), repeat)
+    speedup = res[False] / res[True]
+    _emit({"bench": "gp_training", "n": n, "E": Y.shape[1], "max_iter": max_iter, "batched_seconds": res[True],
+           "one_at_a_time_seconds": res[False], "speedup": speedup, "target_speedup": 3.0 if n == 1000 else None},
+          f"GP training E={Y.shape[1]} n={n:4d} ({max_iter} iters): batched {res[True]:.2f} s, "
+          f"one output at a time {res[False]:.2f} s, speed-up x{speedup:.2f}")
+
+
+def bench_policy_action(repeat: int) -> None:
+    from ros2_pilco.core.pilco import PilcoSession
+
+    scn = load_scenario("cartpole")
+    for kind in ("rbf", "gp"):
+        session = PilcoSession(scn.with_overrides({"controller.type": kind}), rng=np.random.default_rng(0))
+        y = np.array([0.1, 0.0, 0.2, 3.0])
+        k = 2000
+        best = _best_of(lambda: [session.policy.action(y) for _ in range(k)], repeat) / k
+        _emit({"bench": "policy_action", "controller": kind, "seconds": best},
+              f"policy evaluation per action ({kind}, numpy): {best * 1e6:.1f} us")
+
+
+def run(quick: bool = False) -> int:
+    from ros2_pilco.core.backend import enable_jax_x64
+
+    enable_jax_x64()
+    repeat = 2 if quick else 5
+    bench_policy_action(repeat)
+    for n in (100, 300):
+        bench_rollout(n, repeat)
+    for n in ((300,) if quick else (300, 1000)):
+        bench_gp_training(n, 1 if quick else 2, max_iter=50 if quick else 100)
+    return 0

@@ -1,0 +1,142 @@
+"""`ros2-pilco`: the command-line front end (learn, bench, launch, echo, ...).
+
+Run `ros2-pilco <command> --help` for the options of each command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Sequence
+
+
+def _scenario(args: argparse.Namespace):
+    from ros2_pilco.core.scenario import load_scenario
+
+    scn = load_scenario(args.scenario)
+    overrides = dict(kv.split("=", 1) for kv in (args.set or []))
+    return scn.with_overrides(overrides) if overrides else scn
+
+
+def cmd_learn(args: argparse.Namespace) -> int:
+    from ros2_pilco.core.offline import run_learning
+    from ros2_pilco.plots import learning_curve
+
+    scn = _scenario(args)
+    out = Path(args.out)
+    print(f"learning {scn.name}: seed {args.seed}, {args.trials if args.trials is not None else scn.learning.max_trials}"
+          f" trials of {scn.horizon * scn.dt:.1f} s, {scn.controller.type} controller, output in {out}", flush=True)
+    summary = run_learning(scn, seed=args.seed, trials=args.trials, out=out, progress=lambda s: print(s, flush=True))
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    learning_curve(summary["trials"], out / "learning_curve.png", f"{scn.name}, seed {args.seed}")
+    print(f"solved: {summary['solved']} (first at trial {summary['first_solved_trial']}), best cost "
+          f"{summary['best_cost']:.3f}, wall {summary['wall_seconds']:.0f} s -> {out / 'summary.json'}", flush=True)
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from ros2_pilco import bench
+
+    return bench.run(quick=args.quick)
+
+
+def cmd_launch(args: argparse.Namespace) -> int:
+    from ros2_pilco.launcher import DEFAULT_PARAMS, NODE_MODULES, Launcher, node_specs
+
+    params = Path(args.params) if args.params else DEFAULT_PARAMS
+    overrides: dict[str, dict[str, str]] = {n: {} for n in NODE_MODULES}
+    for n in NODE_MODULES:
+        overrides[n]["scenario"] = args.scenario
+    if args.data_dir:
+        overrides["learner"]["data_dir"] = args.data_dir
+    if args.schedule:
+        overrides["plant"]["noise_schedule"] = args.schedule
+    if args.lockstep:
+        overrides["plant"]["mode"] = "lockstep"
+    for item in args.param or []:
+        node, _, kv = item.partition(":")
+        key, _, value = kv.partition("=")
+        if node not in overrides or not key or not _:
+            raise SystemExit(f"--param wants NODE:KEY=VALUE with NODE in {sorted(NODE_MODULES)}, got {item!r}")
+        overrides[node][key] = value
+    specs = node_specs(args.nodes, namespace=args.namespace, params_file=params, overrides=overrides)
+    return Launcher(specs, respawn=args.respawn).run()
+
+
+def cmd_echo(args: argparse.Namespace) -> int:
+    from ros2_pilco.nodes.echo import main as echo_main
+
+    return echo_main(args.topic, count=args.count, namespace=args.namespace, timeout=args.timeout)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="ros2-pilco", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging from the core")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def scenario_args(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--scenario", default="cartpole",
+                        help="scenario name (cartpole, second_order, first_order, pendulum) or a YAML file")
+        sp.add_argument("--set", action="append", metavar="KEY=VALUE",
+                        help="override a scenario setting, e.g. --set learning.policy_iters=50 (repeatable)")
+
+    sp = sub.add_parser("learn", help="run the PILCO loop offline in simulation",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                        description="Random trial(s), then train model / optimise policy / apply it, per trial. "
+                                    "Writes summary.json, dataset.npz, model.npz, policy.npz, learning_curve.png.")
+    scenario_args(sp)
+    sp.add_argument("--seed", type=int, default=0, help="seed of every random draw of the run")
+    sp.add_argument("--trials", type=int, default=None, help="learning iterations (default: the scenario's max_trials)")
+    sp.add_argument("--out", default="runs/learn", help="output directory")
+    sp.set_defaults(func=cmd_learn)
+
+    sp = sub.add_parser("bench", help="print speed figures (rollout gradient, GP training, policy evaluation)",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    sp.add_argument("--quick", action="store_true", help="fewer repetitions, skip n = 1000")
+    sp.set_defaults(func=cmd_bench)
+
+    sp = sub.add_parser("launch", help="start the ROS 2 nodes as separate processes",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                        description="Starts plant, controller, monitor and learner (or --nodes ...), prefixes their "
+                                    "output, forwards Ctrl-C, and exits non-zero if a node dies unexpectedly.")
+    sp.add_argument("--scenario", default="cartpole", help="scenario name or YAML file, given to every node")
+    sp.add_argument("--params", default=None, help="ROS 2 parameters YAML (default: the packaged config/pilco.yaml)")
+    sp.add_argument("--nodes", nargs="+", default=["plant", "controller", "monitor", "learner"],
+                    help="which nodes to start")
+    sp.add_argument("--namespace", default="/pilco", help="namespace of the whole graph")
+    sp.add_argument("--respawn", action="store_true", help="restart a node that dies instead of stopping")
+    sp.add_argument("--data-dir", default=None, help="learner data directory (journal, trials, model, policy)")
+    sp.add_argument("--schedule", default=None, help="plant noise schedule, e.g. '0.01,60:0.04' (sigma 0.04 from t=60 s)")
+    sp.add_argument("--lockstep", action="store_true", help="plant steps as soon as each command arrives")
+    sp.add_argument("--param", action="append", metavar="NODE:KEY=VALUE", help="any node parameter (repeatable)")
+    sp.set_defaults(func=cmd_launch)
+
+    sp = sub.add_parser("echo", help="print messages of a topic (like `ros2 topic echo`)",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    sp.add_argument("topic", help="topic name, relative to --namespace unless it starts with '/'")
+    sp.add_argument("--namespace", default="/pilco")
+    sp.add_argument("--count", type=int, default=0, help="stop after this many messages (0: run until Ctrl-C)")
+    sp.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for a publisher to appear")
+    sp.set_defaults(func=cmd_echo)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"ros2-pilco {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

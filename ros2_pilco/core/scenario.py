@@ -1,0 +1,435 @@
+"""Scenario settings: frozen dataclasses loaded from commented YAML with strict checks.
+
+A scenario fixes everything a PILCO / A-PILCO run needs apart from the algorithm itself:
+plant, sampling time (10 Hz control, section 4-1), horizon, initial-state distribution
+``x0 ~ N(mu0, Sigma0)`` (Eq. 3-3), cost (Eqs. 3-68..3-71, ``sigma_c = 1/4`` in section 4-2),
+controller (section 4-1, Eq. 4-1), measurement noise (chapter 6), learning-loop budgets
+(Algorithm 3.1), success criterion and A-PILCO settings (chapter 7).
+
+Every value is validated on load: unknown keys, wrong types, NaN/inf, out-of-range values
+and inconsistent dimensions raise ``ValueError("<file>: <key.path> <problem>")``.
+Float fields also accept the strings ``"pi"`` and ``"-pi"``. The shipped scenarios live in
+``ros2_pilco/scenarios/<name>.yaml`` and are found with :mod:`importlib.resources`.
+State conventions: cart-pole ``[x, x_dot, theta_dot, theta]``, pendulum ``[theta_dot, theta]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import yaml
+
+from ros2_pilco.core.strict_config import INTERNAL, build, check, convert, frozen_mapping
+from ros2_pilco.core.strict_config import parse_cli, to_plain
+
+# parameter names as in ros2_pilco.core.noise: skew alpha (Eq. 6-5), Student-t degrees of
+# freedom nu (Eq. 6-7), salt & pepper location a (Eq. 6-10)
+_NOISE_PARAMS = {"gaussian": (), "skew_normal": ("alpha",), "student_t": ("nu",),
+                 "salt_pepper": ("a",)}
+_ALIASES = {"trials": "learning.max_trials", "iterations": "learning.max_trials"}
+
+
+@dataclass(frozen=True)
+class PlantSettings:
+    """Plant name and physical parameters; ``state_names``: [D], ``angle_idx``: angle states."""
+
+    name: str
+    state_names: tuple[str, ...]
+    control_dim: int = 1
+    angle_idx: tuple[int, ...] = ()
+    params: Mapping[str, float] = field(default_factory=frozen_mapping)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "params", frozen_mapping(self.params))
+        check(bool(self.name), "name", "must not be empty")
+        check(len(self.state_names) >= 1, "state_names", "must list at least one state")
+        check(len(set(self.state_names)) == len(self.state_names), "state_names", "must be unique")
+        check(self.control_dim >= 1, "control_dim", "must be >= 1")
+        d = len(self.state_names)
+        for i, a in enumerate(self.angle_idx):
+            check(0 <= a < d, f"angle_idx[{i}]", f"must be a state index in [0, {d - 1}]")
+        check(len(set(self.angle_idx)) == len(self.angle_idx), "angle_idx", "must be unique")
+
+    @property
+    def state_dim(self) -> int:
+        return len(self.state_names)
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """``x0 ~ N(mean, cov)`` (Eq. 3-3); YAML may give ``std: [...]`` for a diagonal cov."""
+
+    mean: tuple[float, ...]
+    cov: tuple[tuple[float, ...], ...]
+
+    @staticmethod
+    def _prepare(raw: dict[str, Any]) -> dict[str, Any]:
+        if "std" not in raw:
+            return raw
+        check("cov" not in raw, "std", "and cov are exclusive; give one of them")
+        std = raw.pop("std")
+        check(isinstance(std, (list, tuple)), "std", "must be a list of numbers")
+        for i, s in enumerate(std):
+            ok = isinstance(s, (int, float)) and not isinstance(s, bool) and math.isfinite(s)
+            check(ok and s >= 0, f"std[{i}]", "must be a finite number >= 0")
+        raw["cov"] = [[float(s) ** 2 if i == j else 0.0 for j in range(len(std))]
+                      for i, s in enumerate(std)]
+        return raw
+
+    def __post_init__(self) -> None:
+        n = len(self.cov)
+        check(all(len(r) == n for r in self.cov), "cov", "must be a square matrix")
+        s = np.array(self.cov, dtype=float).reshape(n, n)
+        check(np.allclose(s, s.T, rtol=1e-10, atol=1e-14), "cov", "must be symmetric")
+        if n:
+            eig = np.linalg.eigvalsh(s)
+            check(eig.min() >= -1e-12 * max(1.0, abs(eig).max()), "cov",
+                  f"must be positive semi-definite (smallest eigenvalue {eig.min():.3g})")
+
+    @property
+    def mu0(self) -> np.ndarray:
+        return np.array(self.mean, dtype=float)  # [D]
+
+    @property
+    def sigma0(self) -> np.ndarray:
+        return np.array(self.cov, dtype=float).reshape(len(self.cov), len(self.cov))  # [D, D]
+
+
+@dataclass(frozen=True)
+class CostSettings:
+    """Saturating cost, Eq. (3-70), ``width`` = sigma_c: ``cartpole`` (tip distance,
+    Eqs. 3-69/3-71) or ``target`` with ``T^-1 = diag(weights) / width^2`` on the state, or
+    on ``z = [x, sin a_1, cos a_1, ...]`` (appendix A-1) if ``augment_angles``;
+    ``null`` targets are don't-care entries and need weight 0."""
+
+    type: Literal["cartpole", "target"]
+    width: float = 0.25
+    pole_length: float | None = None
+    target: tuple[float | None, ...] | None = None
+    weights: tuple[float, ...] | None = None
+    augment_angles: bool = False
+
+    def __post_init__(self) -> None:
+        check(self.width > 0, "width", "must be > 0")
+        if self.type == "cartpole":
+            check(self.pole_length is not None and self.pole_length > 0, "pole_length",
+                  "must be > 0 for the cartpole cost")
+            for k in ("target", "weights"):
+                check(getattr(self, k) is None, k, "is only used by the target cost")
+            check(not self.augment_angles, "augment_angles", "is only used by the target cost")
+            return
+        check(self.pole_length is None, "pole_length", "is only used by the cartpole cost")
+        check(self.target is not None, "target", "is required for the target cost")
+        check(self.weights is not None, "weights", "is required for the target cost")
+        assert self.target is not None and self.weights is not None
+        check(len(self.weights) == len(self.target), "weights", "must match target length")
+        check(all(w >= 0 for w in self.weights) and any(w > 0 for w in self.weights),
+              "weights", "must be >= 0 with at least one > 0")
+        for i, (g, w) in enumerate(zip(self.target, self.weights)):
+            check(g is not None or w == 0, f"weights[{i}]", "must be 0 where target is null")
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Policy: linear, RBF or GP controller (section 4-1); init per Eq. (4-1)."""
+
+    type: Literal["linear", "rbf", "gp"]
+    u_max: float
+    num_basis: int = 10
+    noise_std: float = 0.01  # sigma_eps,pi of the GP controller (Eq. 3-49, section 4-4)
+    init_weight_std: float = 0.1  # w, y_pi ~ N(0, 0.1^2), Eq. (4-1)
+    lengthscale_original: float = 1.0  # section 4-1
+    lengthscale_augmented: float = 0.7  # sin/cos dims, section 4-1 / appendix A-1
+
+    def __post_init__(self) -> None:
+        check(self.u_max > 0, "u_max", "must be > 0")
+        check(self.num_basis >= 1, "num_basis", "must be >= 1")
+        for k in ("noise_std", "init_weight_std", "lengthscale_original", "lengthscale_augmented"):
+            check(getattr(self, k) > 0, k, "must be > 0")
+
+
+@dataclass(frozen=True)
+class NoiseSettings:
+    """Measurement noise (Eq. 3-2, chapter 6); ``schedule``: ``[t, std]`` steps in seconds."""
+
+    kind: Literal["gaussian", "skew_normal", "student_t", "salt_pepper"] = "gaussian"
+    std: float = 0.01
+    params: Mapping[str, float] = field(default_factory=frozen_mapping)
+    schedule: tuple[tuple[float, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "params", frozen_mapping(self.params))
+        check(self.kind in _NOISE_PARAMS, "kind", f"must be one of {', '.join(_NOISE_PARAMS)}")
+        check(self.std >= 0, "std", "must be >= 0")
+        need = _NOISE_PARAMS[self.kind]
+        for k in self.params:
+            check(k in need, f"params.{k}", f"is not a parameter of {self.kind} noise "
+                  f"(expected: {', '.join(need) or 'none'})")
+        for k in need:
+            check(k in self.params, f"params.{k}", f"is required for {self.kind} noise")
+        for i, (t, s) in enumerate(self.schedule):
+            check(t >= 0 and s >= 0, f"schedule[{i}]", "must have t >= 0 and std >= 0")
+            check(i == 0 or t > self.schedule[i - 1][0], f"schedule[{i}]",
+                  "times must be strictly increasing")
+        if self.kind == "student_t":
+            check(self.params["nu"] > 0, "params.nu", "must be > 0")
+        if self.kind == "salt_pepper":  # p = std^2 / (2 a^2) <= 1/2, Eq. (6-10)
+            top = max([self.std] + [s for _, s in self.schedule])
+            check(self.params["a"] > 0 and self.params["a"] >= top, "params.a",
+                  "must be > 0 and >= every std")
+
+    def std_at(self, t: float) -> float:
+        """Noise std in force at time ``t`` (s since start): last schedule step with t_i <= t."""
+        s = self.std
+        for ti, si in self.schedule:
+            if ti <= t:
+                s = si
+        return s
+
+
+@dataclass(frozen=True)
+class LearningSettings:
+    """Learning-loop budgets (Algorithm 3.1); sparse GP above ``max_pseudo_inputs`` points."""
+
+    initial_random_trials: int = 1
+    max_trials: int = 15  # policy-learning iterations, each followed by one trial
+    stop_when_solved: bool = False
+    gp_train_iters: int = 300
+    gp_restarts: int = 2
+    policy_iters: int = 100
+    max_pseudo_inputs: int = 300
+
+    def __post_init__(self) -> None:
+        for k in ("initial_random_trials", "max_trials", "gp_train_iters", "policy_iters",
+                  "max_pseudo_inputs"):
+            check(getattr(self, k) >= 1, k, "must be >= 1")
+        check(self.gp_restarts >= 0, "gp_restarts", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class SuccessSettings:
+    """A trial is solved when every checked state stays within ``tolerance`` of ``target``
+    over its last ``window`` seconds; ``null`` entries are unchecked; angles wrap mod 2 pi."""
+
+    target: tuple[float | None, ...]
+    tolerance: tuple[float | None, ...]
+    window: float = 1.0
+
+    def __post_init__(self) -> None:
+        check(self.window > 0, "window", "must be > 0")
+        check(len(self.tolerance) == len(self.target), "tolerance", "must match target length")
+        for i, (g, tol) in enumerate(zip(self.target, self.tolerance)):
+            check((g is None) == (tol is None), f"tolerance[{i}]",
+                  "must be null exactly where target is null")
+            check(tol is None or tol > 0, f"tolerance[{i}]", "must be > 0")
+        check(any(g is not None for g in self.target), "target", "must check at least one state")
+
+    def is_solved(self, states: np.ndarray, dt: float, angle_idx: tuple[int, ...] = ()) -> bool:
+        """``states``: [T, D] samples of one trial at spacing ``dt``; True if solved."""
+        x = np.asarray(states, dtype=float)
+        if x.ndim != 2 or x.shape[1] != len(self.target) or not np.isfinite(x).all():
+            raise ValueError(f"states must be a finite [T, {len(self.target)}] array, "
+                             f"got shape {x.shape}")
+        k = int(math.floor(self.window / dt + 1e-9)) + 1  # samples in the last `window` s
+        if x.shape[0] < k:
+            raise ValueError(f"trajectory has {x.shape[0]} samples, window needs {k}")
+        tail = x[-k:]
+        for i, (g, tol) in enumerate(zip(self.target, self.tolerance)):
+            if g is None:
+                continue
+            err = tail[:, i] - g
+            if i in angle_idx:
+                err = (err + np.pi) % (2 * np.pi) - np.pi
+            if np.any(np.abs(err) > tol):
+                return False
+        return True
+
+
+@dataclass(frozen=True)
+class APilcoSettings:
+    """A-PILCO (chapter 7): chi^2 test (Eq. 7-4) on an N-sample window, weights w (Eq. 7-5)
+    normalised to sum 1; ``decision``: relearn when all / any non-excluded states exceed."""
+
+    enabled: bool = False
+    window: int = 30
+    confidence: float = 0.99
+    weights: tuple[float, ...] = ()  # empty: equal weights on the non-excluded states
+    excluded_states: tuple[int, ...] = ()
+    decision: Literal["all", "any"] = "all"
+    variance_trial_duration: float = 50.0  # zero-input variance trial, s
+    warm_start_trials: int = 1  # initial trials with the old controller after a change
+
+    def __post_init__(self) -> None:
+        check(self.window >= 2, "window", "must be >= 2 (chi^2 has N-1 degrees of freedom)")
+        check(0 < self.confidence < 1, "confidence", "must be in (0, 1)")
+        check(self.variance_trial_duration > 0, "variance_trial_duration", "must be > 0")
+        check(self.warm_start_trials >= 0, "warm_start_trials", "must be >= 0")
+        check(len(set(self.excluded_states)) == len(self.excluded_states), "excluded_states",
+              "must be unique")
+        if self.weights:
+            check(all(w >= 0 for w in self.weights) and sum(self.weights) > 0, "weights",
+                  "must be >= 0 with a positive sum")
+            for i in self.excluded_states:
+                check(0 <= i < len(self.weights) and self.weights[i] == 0, "excluded_states",
+                      f"entry {i} must index a state with weight 0")
+            total = sum(self.weights)
+            object.__setattr__(self, "weights", tuple(w / total for w in self.weights))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """All settings of one run; ``horizon`` H in steps of ``dt`` seconds."""
+
+    name: str
+    plant: PlantSettings
+    dt: float
+    horizon: int
+    initial_state: InitialState
+    cost: CostSettings
+    controller: ControllerSettings
+    success: SuccessSettings
+    description: str = ""
+    seed: int = 0
+    noise: NoiseSettings = field(default_factory=NoiseSettings)
+    learning: LearningSettings = field(default_factory=LearningSettings)
+    apilco: APilcoSettings = field(default_factory=APilcoSettings)
+    source: str = field(default="<dict>", compare=False, repr=False, metadata=INTERNAL)
+
+    @staticmethod
+    def _prepare(raw: dict[str, Any]) -> dict[str, Any]:
+        if "trial_duration" not in raw:
+            return raw
+        check("horizon" not in raw, "trial_duration", "and horizon are exclusive; give one")
+        dur, dt = raw.pop("trial_duration"), convert(float, raw.get("dt"), "dt", None)
+        dur = convert(float, dur, "trial_duration", None)
+        check(dt > 0, "dt", "must be > 0")
+        h = round(dur / dt)
+        check(h >= 1 and abs(h * dt - dur) <= 1e-9 * max(1.0, dur), "trial_duration",
+              f"must be a positive multiple of dt = {dt}")
+        raw["horizon"] = h
+        return raw
+
+    def __post_init__(self) -> None:
+        check(bool(self.name), "name", "must not be empty")
+        check(self.dt > 0, "dt", "must be > 0")
+        check(self.horizon >= 1, "horizon", "must be >= 1")
+        check(self.seed >= 0, "seed", "must be >= 0")
+        d = self.plant.state_dim
+        check(len(self.initial_state.mean) == d, "initial_state.mean", f"must have {d} entries")
+        check(len(self.initial_state.cov) == d, "initial_state.cov", f"must be {d}x{d}")
+        if self.cost.type == "cartpole":
+            check(d == 4 and self.plant.angle_idx == (3,), "cost.type", "cartpole needs the "
+                  "state [x, x_dot, theta_dot, theta] with plant.angle_idx [3]")
+        else:
+            dz = d + 2 * len(self.plant.angle_idx) if self.cost.augment_angles else d
+            check(len(self.cost.target or ()) == dz, "cost.target", f"must have {dz} entries"
+                  + (" ([state, sin, cos per angle])" if self.cost.augment_angles else ""))
+        check(len(self.success.target) == d, "success.target", f"must have {d} entries")
+        check(self.success.window <= self.horizon * self.dt + 1e-9, "success.window",
+              "must not exceed the trial duration")
+        a = self.apilco
+        for i in a.excluded_states:
+            check(0 <= i < d, "apilco.excluded_states", f"entry {i} is not a state index < {d}")
+        if not a.weights:
+            keep = [i for i in range(d) if i not in a.excluded_states]
+            check(bool(keep), "apilco.excluded_states", "must leave at least one state")
+            w = tuple(1.0 / len(keep) if i in keep else 0.0 for i in range(d))
+            object.__setattr__(self, "apilco", dataclasses.replace(a, weights=w))
+        check(len(self.apilco.weights) == d, "apilco.weights", f"must have {d} entries")
+        check(a.variance_trial_duration >= a.window * self.dt, "apilco.variance_trial_duration",
+              "must cover at least `window` samples")
+
+    @property
+    def state_dim(self) -> int:
+        return self.plant.state_dim
+
+    @property
+    def control_dim(self) -> int:
+        return self.plant.control_dim
+
+    @property
+    def angle_idx(self) -> tuple[int, ...]:
+        return self.plant.angle_idx
+
+    @property
+    def trial_duration(self) -> float:
+        """Seconds per trial, ``horizon * dt``."""
+        return self.horizon * self.dt
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str = "<dict>") -> Scenario:
+        """Build and validate from a plain mapping (as parsed from YAML)."""
+        scn = build(cls, data, "", source)
+        object.__setattr__(scn, "source", source)
+        return scn
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (lists, floats) that ``from_dict`` accepts; for summary.json."""
+        return to_plain(self)
+
+    def with_overrides(self, overrides: Mapping[str, Any]) -> Scenario:
+        """Validated copy with overrides given as dotted keys (``"learning.max_trials"``),
+        nested dicts (merged) or the alias ``trials``; strings are parsed as YAML (CLI use)."""
+        raw = self.to_dict()
+        for key, value in overrides.items():
+            *parents, leaf = _ALIASES.get(key, key).split(".")
+            node = raw
+            for p in parents:
+                node = node.setdefault(p, {})
+                if not isinstance(node, dict):
+                    raise ValueError(f"{self.source} (overrides): {key} does not name a section")
+            value = parse_cli(value) if isinstance(value, str) else value
+            node[leaf] = _merge(node.get(leaf), value)
+            if not parents and leaf == "trial_duration":
+                raw.pop("horizon", None)
+        base = self.source.removesuffix(" (overrides)")
+        return Scenario.from_dict(raw, source=f"{base} (overrides)")
+
+
+def _merge(old: Any, new: Any) -> Any:
+    """Deep-merge mapping ``new`` into mapping ``old``; anything else replaces ``old``."""
+    if isinstance(old, dict) and isinstance(new, Mapping):
+        out = dict(old)
+        for k, v in new.items():
+            out[k] = _merge(out.get(k), v)
+        return out
+    return new
+
+
+# --- loading ---------------------------------------------------------------------------
+_NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+def _scenario_dir() -> Any:
+    return resources.files("ros2_pilco") / "scenarios"
+
+
+def list_scenarios() -> list[str]:
+    """Names of the shipped scenarios (``ros2_pilco/scenarios/*.yaml``)."""
+    return sorted(p.name[:-5] for p in _scenario_dir().iterdir() if p.name.endswith(".yaml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a shipped scenario by bare name (``"cartpole"``) or any YAML file by path."""
+    s = str(name_or_path)
+    if isinstance(name_or_path, Path) or not _NAME.match(s):
+        path = Path(s)
+        source, text = path.name, path.read_text(encoding="utf-8")
+    else:
+        res = _scenario_dir() / f"{s}.yaml"
+        if not res.is_file():
+            raise ValueError(f"unknown scenario {s!r}; shipped: {', '.join(list_scenarios())}")
+        source, text = f"{s}.yaml", res.read_text(encoding="utf-8")
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ValueError(f"{source}: not valid YAML ({e})") from None
+    return Scenario.from_dict(data if data is not None else {}, source=source)

@@ -1,0 +1,78 @@
+# Cart-pole swing-up and balancing (thesis section 4-2-2; also chapters 6 and 7).
+# Units: SI (m, s, rad, N). Angles are measured anti-clockwise from hanging down,
+# so the upright target is theta = pi (+ 2 k pi).
+name: cartpole
+description: >-
+  Swing up the pendulum of a cart-pole and balance it with the cart in the centre of the
+  track (Eqs. 4-7..4-12), learned with PILCO from one random trial.
+seed: 0                       # master seed; every sampler gets a Generator derived from it
+
+plant:
+  name: cartpole
+  # State convention (fixed): [x, x_dot, theta_dot, theta] (Eq. 4-10, angle index 3).
+  state_names: [x, x_dot, theta_dot, theta]
+  angle_idx: [3]              # GP inputs use sin/cos of theta (Eq. 4-11, appendix A-1)
+  control_dim: 1              # horizontal force on the cart, N
+  params:                     # Eqs. (4-7), (4-8); names as in ros2_pilco.core.plants
+    m1: 0.5                   # cart mass, kg
+    m2: 0.5                   # pole mass, kg
+    l: 0.5                    # pole length, m
+    b: 0.1                    # cart-rail friction, N/(m/s)
+    g: 9.82                   # gravity, m/s^2
+
+dt: 0.1                       # s; 10 Hz control (section 4-1)
+# H = 40 steps = 4 s per trial. The thesis uses 2.5 s trials in chapter 4 and 4 s trials in
+# chapters 6-7 (robustness and A-PILCO); 4 s gives the policy time to balance after the
+# swing-up, which the success criterion below checks over the last second.
+horizon: 40
+
+initial_state:                # x0 ~ N(mu0, Sigma0), Eq. (3-3): hanging down, at rest
+  mean: [0.0, 0.0, 0.0, 0.0]
+  std: [0.1, 0.1, 0.1, 0.1]   # Sigma0 = 0.1^2 I (shorthand for a diagonal cov)
+
+cost:                         # saturating cost on the pole-tip distance, Eqs. (3-69)-(3-71)
+  type: cartpole
+  width: 0.25                 # sigma_c = 1/4 (section 4-2)
+  pole_length: 0.5            # l in Eq. (3-71), m
+
+controller:
+  # GP controller (section 4-1): chosen in section 4-4 for the rest of the thesis, and its
+  # sigma_eps,pi is the reference variance of the A-PILCO chi^2 test (Eq. 7-4).
+  # Set `type: rbf` for the RBF network with the same 10 Gaussian basis functions.
+  type: gp
+  num_basis: 10               # ten basis functions (section 4-3)
+  u_max: 10.0                 # |u| <= 10 N via the saturation (section 3-3-2)
+  noise_std: 0.01             # sigma_eps,pi = sigma_eps (section 4-1)
+  init_weight_std: 0.1        # w, y_pi ~ N(0, 0.1^2), Eq. (4-1)
+  lengthscale_original: 1.0   # initial length-scales of original state dims (section 4-1)
+  lengthscale_augmented: 0.7  # ... and of the sin/cos dims (section 4-1)
+
+noise:                        # measurement noise y_t = x_t + eps_t (Eq. 3-2, chapter 6)
+  kind: gaussian              # gaussian | skew_normal | student_t | salt_pepper
+  std: 0.01                   # iid N(0, 0.01^2) per state
+  params: {}                  # skew_normal: {alpha}, student_t: {nu}, salt_pepper: {a}
+  schedule: []                # optional [t, std] steps, e.g. [[10.0, 0.02]] (Figure 7-2)
+
+learning:                     # Algorithm 3.1
+  initial_random_trials: 1    # trials with u ~ U(-u_max, u_max) before the first model
+  max_trials: 15              # learning iterations, each ending with one trial
+  stop_when_solved: false     # keep learning after the success criterion first holds
+  gp_train_iters: 300         # evidence-maximisation iterations per GP restart
+  gp_restarts: 2              # extra random restarts of the GP hyper-parameters
+  policy_iters: 100           # policy-optimisation iterations per learning iteration
+  max_pseudo_inputs: 300      # switch to the sparse GP above this many points (section 3-5-3)
+
+success:                      # "solved": over the last second of a trial ...
+  window: 1.0                 # s
+  target:    [0.0, null, null, pi]   # ... cart at the centre, pole upright (mod 2 pi)
+  tolerance: [0.2, null, null, 0.2]  # ... within 0.2 m and 0.2 rad; null = not checked
+
+apilco:                       # chapter 7
+  enabled: false              # true: track the noise variance and relearn on a change
+  window: 30                  # N samples per variance estimate (section 7-1)
+  confidence: 0.99            # two-sided chi^2 confidence interval (Eq. 7-4, Table A-1)
+  weights: [1.0, 1.0, 0.0, 1.0]  # w of Eq. (7-5), normalised to [1/3, 1/3, 0, 1/3]
+  excluded_states: [2]        # theta_dot: biased residuals (Figure 7-2a), not used
+  decision: all               # relearn when all non-excluded states exceed their bounds
+  variance_trial_duration: 50.0  # s of zero input to re-estimate the variance (section 7-1)
+  warm_start_trials: 1        # initial trials run with the old controller (section 7-3)

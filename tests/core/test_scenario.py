@@ -1,0 +1,359 @@
+"""Scenario loading: shipped YAML files, round trips and every validation error path."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from ros2_pilco.core.scenario import Scenario, list_scenarios, load_scenario
+
+SHIPPED = ("cartpole", "first_order", "pendulum", "second_order")
+
+
+def _raw(name: str = "cartpole") -> dict:
+    return load_scenario(name).to_dict()
+
+
+def _write(tmp_path: Path, data: dict, name: str = "my.yaml") -> Path:
+    p = tmp_path / name
+    p.write_text(yaml.safe_dump(data), encoding="utf-8")
+    return p
+
+
+# --- shipped scenarios ---------------------------------------------------------------
+def test_list_scenarios_has_the_four_shipped() -> None:
+    assert set(SHIPPED) <= set(list_scenarios())
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_scenarios_load_and_round_trip(name: str, tmp_path: Path) -> None:
+    s = load_scenario(name)
+    assert s.name == name and s.source == f"{name}.yaml"
+    assert s.dt == 0.1  # 10 Hz control (section 4-1)
+    assert s.initial_state.mu0.shape == (s.state_dim,)
+    assert s.initial_state.sigma0.shape == (s.state_dim, s.state_dim)
+    again = load_scenario(_write(tmp_path, s.to_dict(), f"{name}_copy.yaml"))
+    assert again == s and again.to_dict() == s.to_dict()
+    assert Scenario.from_dict(s.to_dict()) == s
+
+
+def test_shipped_files_are_commented() -> None:
+    for name in SHIPPED:
+        text = (Path(__file__).parents[2] / "ros2_pilco" / "scenarios" / f"{name}.yaml").read_text()
+        assert sum(line.lstrip().startswith("#") or " # " in line for line in text.splitlines()) >= 10
+
+
+def test_cartpole_settings_match_the_thesis() -> None:
+    s = load_scenario("cartpole")
+    assert s.plant.state_names == ("x", "x_dot", "theta_dot", "theta") and s.angle_idx == (3,)
+    assert (s.horizon, s.trial_duration) == (40, pytest.approx(4.0))
+    np.testing.assert_array_equal(s.initial_state.mu0, np.zeros(4))
+    np.testing.assert_allclose(s.initial_state.sigma0, 0.1**2 * np.eye(4), rtol=1e-15)
+    assert (s.cost.type, s.cost.width, s.cost.pole_length) == ("cartpole", 0.25, 0.5)
+    assert (s.controller.num_basis, s.controller.u_max, s.controller.noise_std) == (10, 10.0, 0.01)
+    assert (s.controller.lengthscale_original, s.controller.lengthscale_augmented) == (1.0, 0.7)
+    assert (s.noise.kind, s.noise.std) == ("gaussian", 0.01)
+    assert (s.learning.initial_random_trials, s.learning.max_trials) == (1, 15)
+    assert s.learning.max_pseudo_inputs == 300
+    assert s.success.target == (0.0, None, None, math.pi)
+    a = s.apilco
+    assert (a.window, a.confidence, a.excluded_states, a.decision) == (30, 0.99, (2,), "all")
+    assert a.weights == pytest.approx((1 / 3, 1 / 3, 0.0, 1 / 3))  # Eq. (7-5)
+    assert a.variance_trial_duration == 50.0
+
+
+def test_second_order_settings_match_section_4_2_1() -> None:
+    s = load_scenario("second_order")
+    assert s.cost.target == (1.0, 0.0) and s.horizon == 40  # Eq. (4-6), 4 s trials
+    assert (s.controller.num_basis, s.controller.u_max) == (5, 10.0)
+    np.testing.assert_allclose(s.initial_state.sigma0, 0.01 * np.eye(2))  # Eq. (4-4)
+
+
+def test_scenario_is_frozen() -> None:
+    s = load_scenario("cartpole")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.dt = 0.2  # type: ignore[misc]
+    with pytest.raises(TypeError):
+        s.plant.params["l"] = 1.0  # type: ignore[index]
+
+
+# --- shorthands -------------------------------------------------------------------------
+def test_std_shorthand_equals_explicit_cov() -> None:
+    raw = _raw()
+    raw["initial_state"] = {"mean": [0, 0, 0, 0], "std": [0.1, 0.2, 0.3, 0.4]}
+    s = Scenario.from_dict(raw)
+    np.testing.assert_allclose(s.initial_state.sigma0, np.diag([0.01, 0.04, 0.09, 0.16]))
+
+
+def test_trial_duration_gives_horizon() -> None:
+    raw = _raw()
+    del raw["horizon"]
+    raw["trial_duration"] = 2.5  # chapter 4 trials
+    assert Scenario.from_dict(raw).horizon == 25
+
+
+def test_pi_strings_in_float_fields() -> None:
+    raw = _raw()
+    raw["success"]["target"] = [0.0, None, None, "-pi"]
+    assert Scenario.from_dict(raw).success.target[3] == -math.pi
+
+
+def test_apilco_weights_default_to_equal_on_kept_states() -> None:
+    raw = _raw()
+    raw["apilco"]["weights"] = []
+    assert Scenario.from_dict(raw).apilco.weights == pytest.approx((1 / 3, 1 / 3, 0, 1 / 3))
+
+
+# --- validation errors --------------------------------------------------------------------
+def _set(path: str, value: object):
+    def mutate(raw: dict) -> None:
+        *parents, leaf = path.split(".")
+        node = raw
+        for p in parents:
+            node = node[p]
+        if value is _DELETE:
+            del node[leaf]
+        else:
+            node[leaf] = value
+    return mutate
+
+
+_DELETE = object()
+PSD_FAIL = [[0.01, 0.02, 0, 0], [0.02, 0.01, 0, 0], [0, 0, 0.01, 0], [0, 0, 0, 0.01]]
+
+BAD = [
+    (_set("bogus", 1), "bogus is not a known key"),
+    (_set("cost.widht", 0.3), "cost.widht is not a known key"),
+    (_set("dt", _DELETE), "dt is required"),
+    (_set("cost.type", _DELETE), "cost.type is required"),
+    (_set("dt", "fast"), "dt must be a number"),
+    (_set("dt", True), "dt must be a number"),
+    (_set("dt", float("nan")), "dt must be finite"),
+    (_set("dt", float("inf")), "dt must be finite"),
+    (_set("dt", 0.0), "dt must be > 0"),
+    (_set("dt", -0.1), "dt must be > 0"),
+    (_set("horizon", 0), "horizon must be >= 1"),
+    (_set("horizon", 40.0), "horizon must be of type int"),
+    (_set("horizon", True), "horizon must be of type int"),
+    (_set("trial_duration", 4.0), "trial_duration and horizon are exclusive"),
+    (_set("seed", -1), "seed must be >= 0"),
+    (_set("name", 3), "name must be of type str"),
+    (_set("plant", [1, 2]), "plant must be a mapping"),
+    (_set("plant.angle_idx", [4]), "plant.angle_idx[0] must be a state index in [0, 3]"),
+    (_set("plant.angle_idx", [3, 3]), "plant.angle_idx must be unique"),
+    (_set("plant.state_names", ["x", "x"]), "plant.state_names must be unique"),
+    (_set("plant.control_dim", 0), "plant.control_dim must be >= 1"),
+    (_set("plant.params", {"l": "long"}), "plant.params.l must be a number"),
+    (_set("initial_state.mean", [0, 0, 0]), "initial_state.mean must have 4 entries"),
+    (_set("initial_state.mean", [0, 0, 0, float("nan")]), "initial_state.mean[3] must be finite"),
+    (_set("initial_state.mean", 0.0), "initial_state.mean must be a list"),
+    (_set("initial_state.cov", np.eye(3).tolist()), "initial_state.cov must be 4x4"),
+    (_set("initial_state.cov", [[1, 0], [0, 1, 0]]), "initial_state.cov must be a square matrix"),
+    (_set("initial_state.cov", PSD_FAIL), "initial_state.cov must be positive semi-definite"),
+    (_set("initial_state.cov", [[1, 0.5, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]),
+     "initial_state.cov must be symmetric"),
+    (_set("initial_state.std", [0.1] * 4), "initial_state.std and cov are exclusive"),
+    (_set("cost.type", "quadratic"), "cost.type must be one of cartpole, target"),
+    (_set("cost.width", 0.0), "cost.width must be > 0"),
+    (_set("cost.pole_length", None), "cost.pole_length must be > 0"),
+    (_set("cost.target", [0, 0, 0, 3.1]), "cost.target is only used by the target cost"),
+    (_set("controller.type", "pid"), "controller.type must be one of linear, rbf, gp"),
+    (_set("controller.num_basis", 0), "controller.num_basis must be >= 1"),
+    (_set("controller.u_max", -1.0), "controller.u_max must be > 0"),
+    (_set("controller.noise_std", 0.0), "controller.noise_std must be > 0"),
+    (_set("noise.kind", "laplace"), "noise.kind must be one of"),
+    (_set("noise.std", -0.01), "noise.std must be >= 0"),
+    (_set("noise.params", {"alpha": 3.0}), "noise.params.alpha is not a parameter of gaussian"),
+    (_set("noise.schedule", [[10.0, 0.02], [5.0, 0.03]]), "noise.schedule[1] times must be strictly"),
+    (_set("noise.schedule", [[10.0, 0.02, 1.0]]), "noise.schedule[0] must have 2 entries"),
+    (_set("noise.schedule", [[-1.0, 0.02]]), "noise.schedule[0] must have t >= 0"),
+    (_set("learning.max_trials", 0), "learning.max_trials must be >= 1"),
+    (_set("learning.gp_restarts", -1), "learning.gp_restarts must be >= 0"),
+    (_set("learning.stop_when_solved", "yes"), "learning.stop_when_solved must be of type bool"),
+    (_set("success.target", [0.0, None, None]), "success.tolerance must match target length"),
+    (_set("success.tolerance", [0.2, None, 0.1, 0.2]), "success.tolerance[2] must be null exactly"),
+    (_set("success.tolerance", [0.2, None, None, -0.2]), "success.tolerance[3] must be > 0"),
+    (_set("success.target", [None] * 4), "success.tolerance[0] must be null exactly"),
+    (_set("success.window", 5.0), "success.window must not exceed the trial duration"),
+    (_set("apilco.confidence", 1.5), "apilco.confidence must be in (0, 1)"),
+    (_set("apilco.window", 1), "apilco.window must be >= 2"),
+    (_set("apilco.excluded_states", [1]), "apilco.excluded_states entry 1 must index a state with weight 0"),
+    (_set("apilco.weights", [1.0, 1.0, 0.0]), "apilco.weights must have 4 entries"),
+    (_set("apilco.weights", [1.0, -1.0, 0.0, 1.0]), "apilco.weights must be >= 0"),
+    (_set("apilco.decision", "majority"), "apilco.decision must be one of all, any"),
+    (_set("apilco.variance_trial_duration", 1.0), "apilco.variance_trial_duration must cover"),
+]
+
+
+@pytest.mark.parametrize("mutate, message", BAD, ids=[m for _, m in BAD])
+def test_invalid_values_name_file_and_key(mutate, message: str, tmp_path: Path) -> None:
+    raw = _raw()
+    mutate(raw)
+    path = _write(tmp_path, raw, "broken.yaml")
+    with pytest.raises(ValueError) as err:
+        load_scenario(path)
+    assert str(err.value).startswith("broken.yaml: "), str(err.value)
+    assert message in str(err.value), str(err.value)
+
+
+def test_cartpole_cov_message_exactly(tmp_path: Path) -> None:
+    raw = _raw()
+    raw["initial_state"]["cov"] = np.eye(2).tolist()
+    with pytest.raises(ValueError, match=r"^cartpole\.yaml: initial_state\.cov must be 4x4$"):
+        load_scenario(_write(tmp_path, raw, "cartpole.yaml"))
+
+
+def test_target_cost_errors() -> None:
+    raw = _raw("second_order")
+    raw["cost"]["target"] = [1.0]
+    with pytest.raises(ValueError, match=r"cost\.weights must match target length"):
+        Scenario.from_dict(raw)
+    raw["cost"]["weights"] = [1.0]
+    with pytest.raises(ValueError, match=r"cost\.target must have 2 entries"):
+        Scenario.from_dict(raw)
+    raw = _raw("second_order")
+    raw["cost"]["target"] = [None, 0.0]
+    with pytest.raises(ValueError, match=r"cost\.weights\[0\] must be 0 where target is null"):
+        Scenario.from_dict(raw)
+    raw = _raw("pendulum")
+    raw["cost"]["augment_angles"] = False
+    with pytest.raises(ValueError, match=r"cost\.target must have 2 entries"):
+        Scenario.from_dict(raw)
+    raw = _raw("pendulum")
+    raw["cost"] = {"type": "cartpole", "width": 0.25, "pole_length": 0.5}
+    with pytest.raises(ValueError, match=r"cost\.type cartpole needs the state"):
+        Scenario.from_dict(raw)
+
+
+def test_noise_kind_parameters() -> None:
+    raw = _raw()
+    raw["noise"].update(kind="student_t", params={})
+    with pytest.raises(ValueError, match=r"noise\.params\.nu is required for student_t"):
+        Scenario.from_dict(raw)
+    raw["noise"].update(kind="salt_pepper", params={"a": 0.015}, schedule=[[10.0, 0.02]])
+    with pytest.raises(ValueError, match=r"noise\.params\.a must be > 0 and >= every std"):
+        Scenario.from_dict(raw)
+    raw["noise"]["params"] = {"a": 0.05}
+    assert Scenario.from_dict(raw).noise.params["a"] == 0.05
+
+
+def test_trial_duration_must_be_multiple_of_dt() -> None:
+    raw = _raw()
+    del raw["horizon"]
+    raw["trial_duration"] = 2.55
+    with pytest.raises(ValueError, match=r"trial_duration must be a positive multiple of dt"):
+        Scenario.from_dict(raw, source="x.yaml")
+
+
+def test_file_level_errors(tmp_path: Path) -> None:
+    p = tmp_path / "bad.yaml"
+    p.write_text("dt: [unclosed\n")
+    with pytest.raises(ValueError, match=r"^bad\.yaml: not valid YAML"):
+        load_scenario(p)
+    p.write_text("- 1\n- 2\n")
+    with pytest.raises(ValueError, match=r"^bad\.yaml: <top level> must be a mapping"):
+        load_scenario(p)
+    p.write_text("")
+    with pytest.raises(ValueError, match=r"^bad\.yaml: name is required"):
+        load_scenario(p)
+    with pytest.raises(ValueError, match=r"unknown scenario 'nosuch'; shipped: cartpole"):
+        load_scenario("nosuch")
+    with pytest.raises(FileNotFoundError):
+        load_scenario(tmp_path / "missing.yaml")
+
+
+# --- overrides ------------------------------------------------------------------------------
+def test_with_overrides() -> None:
+    s = load_scenario("cartpole")
+    o = s.with_overrides({"trials": "3", "seed": 7, "controller.type": "rbf",
+                          "noise": {"schedule": [[10.0, 0.02]]}, "learning.policy_iters": "20"})
+    assert (o.learning.max_trials, o.seed, o.controller.type) == (3, 7, "rbf")
+    assert o.noise.schedule == ((10.0, 0.02),) and o.noise.std == 0.01  # merged, not replaced
+    assert o.learning.policy_iters == 20
+    assert s.learning.max_trials == 15 and s.seed == 0  # original untouched
+    assert s.with_overrides({"trial_duration": 2.5}).horizon == 25
+    assert s.with_overrides({}) == s
+
+
+def test_with_overrides_float_strings() -> None:
+    o = load_scenario("cartpole").with_overrides({"noise.std": "2e-2", "dt": "0.05"})
+    assert (o.noise.std, o.dt) == (0.02, 0.05)
+
+
+def test_with_overrides_errors_name_the_key() -> None:
+    s = load_scenario("cartpole")
+    with pytest.raises(ValueError, match=r"^cartpole\.yaml \(overrides\): learning\.max_trials must be >= 1"):
+        s.with_overrides({"trials": 0})
+    with pytest.raises(ValueError, match=r"learning\.max_trails is not a known key"):
+        s.with_overrides({"learning.max_trails": 3})
+    with pytest.raises(ValueError, match=r"dt\.x does not name a section"):
+        s.with_overrides({"dt.x": 1})
+
+
+def test_to_dict_is_plain_json_data() -> None:
+    import json
+
+    d = load_scenario("cartpole").to_dict()
+    assert json.loads(json.dumps(d)) == d  # lists / floats / None only
+    assert "source" not in d and d["horizon"] == 40
+
+
+# --- behaviour helpers ----------------------------------------------------------------------
+def test_noise_schedule_std_at() -> None:
+    raw = _raw()
+    raw["noise"]["schedule"] = [[10.0, 0.02], [20.0, 0.04]]
+    n = Scenario.from_dict(raw).noise
+    assert [n.std_at(t) for t in (0.0, 9.99, 10.0, 15.0, 20.0, 1e3)] == [0.01, 0.01, 0.02, 0.02, 0.04, 0.04]
+
+
+def _solved_trajectory(theta_end: float, x_end: float = 0.0) -> np.ndarray:
+    t = np.arange(41) * 0.1
+    x = np.zeros((41, 4))
+    x[:, 0] = np.where(t >= 3.0, x_end, 1.0)
+    x[:, 3] = np.where(t >= 3.0, theta_end, 0.0)
+    return x
+
+
+def test_success_criterion_cartpole() -> None:
+    s = load_scenario("cartpole")
+    ok = lambda tr: s.success.is_solved(tr, s.dt, s.angle_idx)  # noqa: E731
+    assert ok(_solved_trajectory(math.pi))
+    assert ok(_solved_trajectory(math.pi + 0.19, 0.19))
+    assert ok(_solved_trajectory(-math.pi))  # pi + 2k pi
+    assert ok(_solved_trajectory(3 * math.pi - 0.1))
+    assert not ok(_solved_trajectory(math.pi + 0.21))
+    assert not ok(_solved_trajectory(math.pi, 0.25))
+    tr = _solved_trajectory(math.pi)
+    tr[30, 3] = 0.0  # the first sample of the last second (t = 3.0 s) still counts
+    assert not ok(tr)
+    tr = _solved_trajectory(math.pi)
+    tr[29, 3] = 0.0  # t = 2.9 s is outside the window
+    assert ok(tr)
+    with pytest.raises(ValueError, match="window needs 11"):
+        ok(tr[:5])
+    with pytest.raises(ValueError, match="finite"):
+        ok(np.full((41, 4), np.nan))
+
+
+def test_success_criterion_without_angle_wrap() -> None:
+    s = load_scenario("second_order")
+    x = np.tile([1.05, 0.0], (41, 1))
+    assert s.success.is_solved(x, s.dt)
+    x[-1, 0] = 1.0 + 2 * math.pi  # not an angle: no wrapping
+    assert not s.success.is_solved(x, s.dt)
+
+
+def test_direct_construction_validates() -> None:
+    s = load_scenario("cartpole")
+    with pytest.raises(ValueError, match="dt must be > 0"):
+        dataclasses.replace(s, dt=-1.0)
+    with pytest.raises(ValueError, match="initial_state.mean must have 4 entries"):
+        dataclasses.replace(s, initial_state=dataclasses.replace(
+            s.initial_state, mean=(0.0,) * 3))
+    assert copy.deepcopy(s.to_dict()) == s.to_dict()
