@@ -70,8 +70,9 @@ def run_learning(scn: Scenario, *, seed: int, trials: int | None = None, out: Pa
         rec = {"trial": len(records), "kind": kind, "data_points": session.dataset.n, "model_seconds": model_s,
                "policy_seconds": policy_s, "total_cost": cost, "solved": solved, **extra}
         records.append(rec)
+        pred = f"  predicted {extra['predicted_cost']:7.3f}" if "predicted_cost" in extra else ""
         progress(f"trial {rec['trial']:2d} [{kind:6s}] data {rec['data_points']:4d}  model {model_s:6.1f} s  "
-                 f"policy {policy_s:6.1f} s  cost {cost:7.3f}  solved {'yes' if solved else 'no'}")
+                 f"policy {policy_s:6.1f} s  cost {cost:7.3f}{pred}  solved {'yes' if solved else 'no'}")
         if out is not None:
             save_dataset(out / "dataset.npz", session.dataset, {"scenario": scn.name, "seed": seed})
 
@@ -82,7 +83,8 @@ def run_learning(scn: Scenario, *, seed: int, trials: int | None = None, out: Pa
         p = session.optimise_policy()
         traj = system.run(lambda y, t: session.policy.action(y))
         record("policy", traj, m["seconds"], p["seconds"],
-               {"predicted_cost": p["predicted_cost"], "gp_points": m["points"]})
+               {"predicted_cost": p["predicted_cost"], "gp_points": m["points"],
+                "policy_iterations": p.get("iterations"), "policy_message": p.get("message")})
         if out is not None:
             _save_model_and_policy(session, out, records[-1]["trial"])
         if scn.learning.stop_when_solved and records[-1]["solved"]:

@@ -1,0 +1,100 @@
+"""Rollout (Eq. 3-9 chain) and policy search: consistency, gradients, descent."""
+
+import numpy as np
+import pytest
+
+from ros2_pilco.core.backend import enable_jax_x64
+
+enable_jax_x64()
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from ros2_pilco.core import controllers  # noqa: E402
+from ros2_pilco.core.gp import GPHyper, posterior, predict  # noqa: E402
+from ros2_pilco.core.pilco import PilcoSession  # noqa: E402
+from ros2_pilco.core.policy_search import optimise_policy  # noqa: E402
+from ros2_pilco.core.rollout import expected_return, propagate, rollout  # noqa: E402
+from ros2_pilco.core.scenario import load_scenario  # noqa: E402
+
+
+def _cartpole_model(rng, n=60, noise=1e-3):
+    """A GP model trained-free on random cart-pole transitions (fixed sensible hypers)."""
+    from ros2_pilco.core.offline import SimulatedSystem
+
+    scn = load_scenario("cartpole").with_overrides({"controller.type": "rbf", "controller.num_basis": 4,
+                                                    "horizon": 12})
+    session = PilcoSession(scn, rng=rng)
+    system = SimulatedSystem(scn, rng)
+    while session.dataset.n < n:
+        traj = system.run(lambda y, t: session.random_action())
+        session.add_trial(traj["observations"], traj["actions"], "random")
+    X, Y = session.dataset.training_data(session.layout.angle_idx)
+    X, Y = X[:n], Y[:n]
+    e = Y.shape[1]
+    hyp = GPHyper(np.log(np.std(X, 0) + 0.5)[None].repeat(e, 0), np.log(np.std(Y, 0) + 1e-3),
+                  np.full(e, np.log(noise)))
+    return scn, session, posterior(X, Y, hyp)
+
+
+def test_propagate_numpy_and_jax_agree_and_are_valid_gaussians():
+    rng = np.random.default_rng(0)
+    scn, session, post = _cartpole_model(rng)
+    m = np.array([0.1, -0.2, 0.3, 0.5])
+    s = np.diag([0.02, 0.03, 0.04, 0.05]) + 0.005
+    m1, s1 = propagate(m, s, post, session.policy.params, session.spec)
+    jm1, js1 = jax.jit(lambda m, s: propagate(m, s, type(post)(*map(jnp.asarray, post)),
+                                              controllers.RBFParams(*map(jnp.asarray, session.policy.params)),
+                                              session.spec))(jnp.asarray(m), jnp.asarray(s))
+    np.testing.assert_allclose(m1, np.asarray(jm1), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(s1, np.asarray(js1), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(s1, s1.T)
+    assert np.linalg.eigvalsh(s1).min() > 0
+
+
+def test_propagate_with_vanishing_uncertainty_equals_point_prediction():
+    """As s -> 0 (and no measurement noise) the moments collapse to x + mu_Delta(features(x), S(pi(x)))."""
+    rng = np.random.default_rng(1)
+    scn, session, post = _cartpole_model(rng, noise=1e-6)
+    m = np.array([0.05, 0.1, -0.4, 0.7])
+    m1, s1 = propagate(m, 1e-12 * np.eye(4), post, session.policy.params, session.spec)
+    u = session.policy.action(m)
+    mean, _ = predict(post, session.layout.gp_inputs(m, u))
+    np.testing.assert_allclose(m1, m + mean, rtol=1e-5, atol=1e-7)
+
+
+def test_rollout_gradient_matches_central_finite_differences():
+    rng = np.random.default_rng(2)
+    scn, session, post = _cartpole_model(rng)
+    like = session.policy.params
+    jpost = type(post)(*map(jnp.asarray, post))
+    m0, s0 = jnp.asarray(scn.initial_state.mu0), jnp.asarray(scn.initial_state.sigma0)
+
+    def J(vec):
+        return expected_return(controllers.unflatten(vec, like), jpost, m0, s0, session.spec)
+
+    v = jnp.asarray(controllers.flatten(like))
+    g = np.asarray(jax.jit(jax.grad(J))(v))
+    Jj = jax.jit(J)
+    idx = rng.choice(v.shape[0], size=12, replace=False)
+    h = 1e-5
+    for i in idx:
+        e = jnp.zeros_like(v).at[i].set(h)
+        fd = (float(Jj(v + e)) - float(Jj(v - e))) / (2 * h)
+        assert abs(fd - g[i]) <= 1e-4 * max(abs(fd), 1e-3), (i, fd, g[i])
+
+
+def test_rollout_costs_are_in_unit_interval_and_policy_search_descends():
+    rng = np.random.default_rng(3)
+    scn, session, post = _cartpole_model(rng)
+    ms, ss, cs, vs = rollout(session.policy.params, post, scn.initial_state.mu0, scn.initial_state.sigma0,
+                             session.spec)
+    assert ms.shape == (session.spec.horizon + 1, 4) and ss.shape == (session.spec.horizon + 1, 4, 4)
+    assert np.all((np.asarray(cs) >= 0) & (np.asarray(cs) <= 1)) and np.all(np.asarray(vs) >= 0)
+    res = optimise_policy(session.policy.params, post, scn.initial_state.mu0, scn.initial_state.sigma0,
+                          session.spec, max_iter=15)
+    assert np.isfinite(res.predicted_cost)
+    assert res.predicted_cost < res.initial_cost - 1e-3
+    # the returned policy really has the reported cost
+    again = float(expected_return(res.policy, post, scn.initial_state.mu0, scn.initial_state.sigma0, session.spec))
+    assert again == pytest.approx(res.predicted_cost, rel=1e-9)
