@@ -1,0 +1,41 @@
+"""End-to-end offline learning (Algorithm 3.1) on the second-order system, and the CLI contract."""
+
+import json
+
+import numpy as np
+import pytest
+
+from ros2_pilco.cli import main as cli_main
+from ros2_pilco.core.persistence import load_artifact, load_dataset
+from ros2_pilco.core.policy import Policy
+
+
+@pytest.mark.slow
+def test_second_order_system_reaches_its_target_via_the_cli(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = cli_main(["learn", "--scenario", "second_order", "--seed", "3", "--trials", "3", "--out", str(out),
+                     "--set", "learning.policy_iters=40"])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert printed.count("[policy]") == 3 and "[random]" in printed  # one progress line per trial
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["solved"] and summary["first_solved_trial"] is not None
+    assert len(summary["costs"]) == 4 and summary["costs"][-1] < summary["costs"][0] / 2
+    assert (out / "learning_curve.png").stat().st_size > 1000
+    data, _ = load_dataset(out / "dataset.npz")
+    assert data.n == 4 * 40 and data.num_trials == 4
+    arrays, meta = load_artifact(out / "policy.npz", "policy")
+    policy = Policy.from_arrays(arrays, meta)
+    # the shipped policy drives the true plant to x = 1 (checked independently of the run)
+    from ros2_pilco.core.plants import make_plant, rollout_trial
+
+    traj = rollout_trial(make_plant("second_order"), lambda y, t: policy.action(y), np.zeros(2), 40, 0.1,
+                         None, None)
+    assert abs(traj["states_true"][-1, 0] - 1.0) < 0.1
+
+
+def test_learn_rejects_bad_scenario_with_a_clear_error(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\ndt: -1\n")
+    assert cli_main(["learn", "--scenario", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "bad.yaml" in capsys.readouterr().err
