@@ -2,7 +2,9 @@
 
 random trial(s) -> [train model -> optimise policy -> apply policy -> add data]*
 Writes the dataset, model and policy artefacts as it goes (so a crash loses at
-most the current iteration) and returns a JSON-ready summary.
+most the current iteration) and returns a JSON-ready summary. The pieces
+(:class:`SimulatedSystem`, :class:`TrialLog`, :func:`initial_trials`,
+:func:`learning_iterations`) are reused by the A-PILCO experiment.
 """
 
 from __future__ import annotations
@@ -22,18 +24,27 @@ from ros2_pilco.core.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
+PolicyFn = Callable[[np.ndarray, float], np.ndarray]
+
 
 class SimulatedSystem:
-    """The scenario's plant with its measurement noise, run trial by trial."""
+    """The scenario's plant with its measurement noise, run trial by trial on one clock."""
 
-    def __init__(self, scn: Scenario, rng: np.random.Generator) -> None:
+    def __init__(self, scn: Scenario, rng: np.random.Generator, schedule: Any = None) -> None:
         self.scn = scn
         self.rng = rng
         self.plant = make_plant(scn.plant.name, **dict(scn.plant.params))
         self.noise, self.schedule = measurement_noise(scn)
-        self.clock = 0.0  # simulated seconds of interaction so far (the schedule runs on it)
+        if schedule is not None:
+            self.schedule = schedule
+        self.clock = 0.0  # simulated seconds of interaction so far (the σ schedule runs on it)
 
-    def run(self, policy_fn: Callable[[np.ndarray, float], np.ndarray], horizon: int | None = None) -> dict[str, np.ndarray]:
+    def sigma(self) -> float:
+        """Measurement-noise σ in force now."""
+        return float(self.schedule.sigma_at(self.clock)) if self.schedule is not None else float(self.scn.noise.std)
+
+    def run(self, policy_fn: PolicyFn, horizon: int | None = None) -> dict[str, np.ndarray]:
+        """One trial from x0 ~ N(μ0, Σ0) of ``horizon`` steps (default H)."""
         scn = self.scn
         x0 = self.rng.multivariate_normal(scn.initial_state.mu0, scn.initial_state.sigma0)
         h = scn.horizon if horizon is None else horizon
@@ -43,12 +54,83 @@ class SimulatedSystem:
         return out
 
 
-def _save_model_and_policy(session: PilcoSession, out: Path, trial: int) -> None:
+class TrialLog:
+    """Per-trial records, one progress line each, artefacts saved after every trial."""
+
+    def __init__(self, progress: Callable[[str], None], out: Path | None, meta: dict[str, Any]) -> None:
+        self.records: list[dict[str, Any]] = []
+        self.progress = progress
+        self.out = out
+        self.meta = meta
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+
+    def record(self, session: PilcoSession, kind: str, traj: dict[str, np.ndarray], model: dict | None = None,
+               policy: dict | None = None, **extra: Any) -> dict[str, Any]:
+        cost = session.trial_cost(traj["states_true"])
+        solved = session.is_solved(traj["states_true"])
+        session.add_trial(traj["observations"], traj["actions"], kind)
+        rec = {"trial": len(self.records), "kind": kind, "data_points": session.dataset.n,
+               "model_seconds": (model or {}).get("seconds", 0.0), "policy_seconds": (policy or {}).get("seconds", 0.0),
+               "total_cost": cost, "solved": solved, "time": float(traj["times"][0]), "sigma_pi": session.sigma_pi,
+               **extra}
+        if policy is not None:
+            rec.update(predicted_cost=policy["predicted_cost"], policy_iterations=policy.get("iterations"))
+        if model is not None:
+            rec.update(gp_points=model["points"])
+        self.records.append(rec)
+        pred = f"  predicted {rec['predicted_cost']:7.3f}" if "predicted_cost" in rec else ""
+        self.progress(f"trial {rec['trial']:2d} [{kind:6s}] data {rec['data_points']:4d}  "
+                      f"model {rec['model_seconds']:6.1f} s  policy {rec['policy_seconds']:6.1f} s  "
+                      f"cost {cost:7.3f}{pred}  solved {'yes' if solved else 'no'}")
+        if self.out is not None:
+            save_dataset(self.out / "dataset.npz", session.dataset, self.meta)
+            save_policy_and_model(session, self.out, rec["trial"])
+        return rec
+
+
+def save_policy_and_model(session: PilcoSession, out: Path, trial: int) -> None:
     arrays, meta = session.policy.to_arrays()
     save_artifact(out / "policy.npz", "policy", arrays, dict(meta, trial=trial))
     if session.model is not None:
         arrays, meta = session.model_arrays()
         save_artifact(out / "model.npz", "gp_model", arrays, dict(meta, trial=trial))
+
+
+def initial_trials(session: PilcoSession, system: SimulatedSystem, log_: TrialLog, *, random: int,
+                   warm_start: int = 0) -> None:
+    """Warm-start trials with the policy at hand (Section 7-3), then random-input trials."""
+    for _ in range(warm_start):
+        log_.record(session, "warm", system.run(lambda y, t: session.policy.action(y)))
+    for _ in range(random):
+        log_.record(session, "random", system.run(lambda y, t: session.random_action()))
+
+
+def learning_iterations(session: PilcoSession, system: SimulatedSystem, log_: TrialLog, n_iter: int, *,
+                        stop_when_solved: bool = False) -> None:
+    """Algorithm 3.1 steps 2-4, ``n_iter`` times."""
+    for _ in range(n_iter):
+        m = session.train_model()
+        p = session.optimise_policy()
+        rec = log_.record(session, "policy", system.run(lambda y, t: session.policy.action(y)), m, p)
+        if stop_when_solved and rec["solved"]:
+            break
+
+
+def summarise(scn: Scenario, seed: int, records: list[dict[str, Any]], wall: float) -> dict[str, Any]:
+    policy_recs = [r for r in records if r["kind"] == "policy"]
+    solved = [r["trial"] for r in policy_recs if r["solved"]]
+    return {
+        "scenario": scn.name, "seed": seed, "versions": {"ros2_pilco": __version__, **versions()},
+        "trials": records, "costs": [r["total_cost"] for r in records],
+        "solved": bool(solved), "first_solved_trial": solved[0] if solved else None,
+        "interaction_seconds_to_solve": (solved[0] + 1) * scn.horizon * scn.dt if solved else None,
+        "best_cost": min((r["total_cost"] for r in policy_recs), default=None),
+        "wall_seconds": wall,
+        "mean_iteration_seconds": float(np.mean([r["model_seconds"] + r["policy_seconds"] for r in policy_recs]))
+        if policy_recs else None,
+        "settings": scn.to_dict(),
+    }
 
 
 def run_learning(scn: Scenario, *, seed: int, trials: int | None = None, out: Path | None = None,
@@ -57,56 +139,15 @@ def run_learning(scn: Scenario, *, seed: int, trials: int | None = None, out: Pa
     rng = np.random.default_rng(seed)
     session = PilcoSession(scn, rng=rng)
     system = SimulatedSystem(scn, np.random.default_rng(rng.integers(2**63)))
-    n_iter = scn.learning.max_trials if trials is None else int(trials)
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-    records: list[dict[str, Any]] = []
-    t_start = time.perf_counter()
-
-    def record(kind: str, traj: dict[str, np.ndarray], model_s: float, policy_s: float, extra: dict) -> None:
-        cost = session.trial_cost(traj["states_true"])
-        solved = session.is_solved(traj["states_true"])
-        session.add_trial(traj["observations"], traj["actions"], kind)
-        rec = {"trial": len(records), "kind": kind, "data_points": session.dataset.n, "model_seconds": model_s,
-               "policy_seconds": policy_s, "total_cost": cost, "solved": solved, **extra}
-        records.append(rec)
-        pred = f"  predicted {extra['predicted_cost']:7.3f}" if "predicted_cost" in extra else ""
-        progress(f"trial {rec['trial']:2d} [{kind:6s}] data {rec['data_points']:4d}  model {model_s:6.1f} s  "
-                 f"policy {policy_s:6.1f} s  cost {cost:7.3f}{pred}  solved {'yes' if solved else 'no'}")
-        if out is not None:
-            save_dataset(out / "dataset.npz", session.dataset, {"scenario": scn.name, "seed": seed})
-
-    for _ in range(scn.learning.initial_random_trials):
-        record("random", system.run(lambda y, t: session.random_action()), 0.0, 0.0, {})
-    for _ in range(n_iter):
-        m = session.train_model()
-        p = session.optimise_policy()
-        traj = system.run(lambda y, t: session.policy.action(y))
-        record("policy", traj, m["seconds"], p["seconds"],
-               {"predicted_cost": p["predicted_cost"], "gp_points": m["points"],
-                "policy_iterations": p.get("iterations"), "policy_message": p.get("message")})
-        if out is not None:
-            _save_model_and_policy(session, out, records[-1]["trial"])
-        if scn.learning.stop_when_solved and records[-1]["solved"]:
-            break
-
-    solved_trials = [r["trial"] for r in records if r["solved"] and r["kind"] == "policy"]
-    policy_recs = [r for r in records if r["kind"] == "policy"]
-    summary = {
-        "scenario": scn.name, "seed": seed, "versions": {"ros2_pilco": __version__, **_versions()},
-        "trials": records, "costs": [r["total_cost"] for r in records],
-        "solved": bool(solved_trials), "first_solved_trial": solved_trials[0] if solved_trials else None,
-        "interaction_seconds_to_solve": (solved_trials[0] + 1) * scn.horizon * scn.dt if solved_trials else None,
-        "best_cost": min((r["total_cost"] for r in policy_recs), default=None),
-        "wall_seconds": time.perf_counter() - t_start,
-        "mean_iteration_seconds": float(np.mean([r["model_seconds"] + r["policy_seconds"] for r in policy_recs]))
-        if policy_recs else None,
-        "settings": scn.to_dict(),
-    }
-    return summary
+    log_ = TrialLog(progress, out, {"scenario": scn.name, "seed": seed})
+    start = time.perf_counter()
+    initial_trials(session, system, log_, random=scn.learning.initial_random_trials)
+    learning_iterations(session, system, log_, scn.learning.max_trials if trials is None else int(trials),
+                        stop_when_solved=scn.learning.stop_when_solved)
+    return summarise(scn, seed, log_.records, time.perf_counter() - start)
 
 
-def _versions() -> dict[str, str]:
+def versions() -> dict[str, str]:
     import scipy
 
     out = {"numpy": np.__version__, "scipy": scipy.__version__}
