@@ -37,6 +37,24 @@ def cmd_learn(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_adapt(args: argparse.Namespace) -> int:
+    from ros2_pilco.core.adaptive import run_adaptive
+    from ros2_pilco.plots import adaptation
+
+    scn = _scenario(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = run_adaptive(scn, seed=args.seed, schedule=args.schedule, learn_trials=args.learn_trials,
+                           relearn_trials=args.relearn_trials, operate_seconds=args.operate,
+                           warm_start_trials=args.warm_start, eval_trials=args.eval_trials, out=out,
+                           progress=lambda s: print(s, flush=True))
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    adaptation(summary, out)
+    print(f"triggered: {summary['triggered']} at t = {summary['trigger_time']}, sigma_hat = {summary['sigma_hat']}"
+          f" -> {out / 'summary.json'}", flush=True)
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from ros2_pilco import bench
 
@@ -93,6 +111,22 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--trials", type=int, default=None, help="learning iterations (default: the scenario's max_trials)")
     sp.add_argument("--out", default="runs/learn", help="output directory")
     sp.set_defaults(func=cmd_learn)
+
+    sp = sub.add_parser("adapt", help="A-PILCO offline: learn, operate under a noise schedule, detect, relearn",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                        description="Writes summary.json and sigma_tracking.png, chi2.png, cost_over_time.png "
+                                    "(cf. Figs. 7-1/7-2). Schedule times count from the start of operation.")
+    scenario_args(sp)
+    sp.add_argument("--schedule", default="0.01,60:0.04", help="noise sigma schedule 'sigma0,t1:sigma1,...'")
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--learn-trials", type=int, default=10, help="PILCO iterations before operation")
+    sp.add_argument("--relearn-trials", type=int, default=8, help="PILCO iterations after a trigger")
+    sp.add_argument("--warm-start", type=int, default=None,
+                    help="initial relearning trials with the old policy (default: the scenario's)")
+    sp.add_argument("--operate", type=float, default=160.0, help="seconds of operation")
+    sp.add_argument("--eval-trials", type=int, default=20, help="trials to compare old and new policy")
+    sp.add_argument("--out", default="runs/adapt")
+    sp.set_defaults(func=cmd_adapt)
 
     sp = sub.add_parser("bench", help="print speed figures (rollout gradient, GP training, policy evaluation)",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)

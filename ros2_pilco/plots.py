@@ -47,3 +47,68 @@ def trajectory(times, states, actions, state_names: Sequence[str], path: Path, t
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def adaptation(summary: dict[str, Any], out: Path) -> list[Path]:
+    """Figs. 7-1/7-2 style: tracked vs true σ, χ² per state with bounds, cost over time with events."""
+    import numpy as np
+
+    s = dict(summary["series"])
+    t = np.asarray(s["t"], dtype=float)
+    gaps = np.flatnonzero(np.diff(t) > 1.0) + 1  # break the lines over variance trial / relearning
+    for key in ("true_sigma", "sigma_pi", "sigma_hat", "lower", "upper", "chi2"):
+        vals = list(s[key])
+        for g in gaps[::-1]:
+            vals.insert(g, None)
+        s[key] = vals
+    t = np.insert(t, gaps, np.nan)
+    ev = summary["events"]
+    marks = [(e["t"], e["event"]) for e in ev if e["event"] in ("trigger", "relearn_start", "relearn_end")]
+    paths = []
+
+    def mark(ax):
+        for x, name in marks:
+            ax.axvline(x, color={"trigger": "tab:red", "relearn_start": "tab:orange"}.get(name, "tab:green"),
+                       ls="--", lw=1, label=name)
+
+    fig, ax = plt.subplots(figsize=(7, 3.4))
+    ax.plot(t, [np.nan if v is None else v for v in s["true_sigma"]], "k:", label="true σ")
+    ax.plot(t, [np.nan if v is None else v for v in s["sigma_hat"]], "tab:green", label="tracked σ̂ (Eq. 7-5)")
+    ax.plot(t, [np.nan if v is None else v for v in s["sigma_pi"]], "tab:blue", lw=1, label="σ_ε,π of the controller")
+    mark(ax)
+    ax.set_xlabel("operation time [s]")
+    ax.set_ylabel("standard deviation")
+    ax.legend(frameon=False, fontsize=8)
+    fig.tight_layout()
+    paths.append(out / "sigma_tracking.png")
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 3.4))
+    chi = np.array([[np.nan] * len(next(c for c in s["chi2"] if c is not None)) if c is None else c for c in s["chi2"]])
+    names = summary["settings"]["plant"]["state_names"]
+    for i in range(chi.shape[1]):
+        ax.plot(t, chi[:, i], lw=1, label=f"χ² {names[i]}")
+    ax.plot(t, [np.nan if v is None else v for v in s["lower"]], "k:", lw=1)
+    ax.plot(t, [np.nan if v is None else v for v in s["upper"]], "k:", lw=1, label="99 % bounds")
+    mark(ax)
+    ax.set_yscale("log")
+    ax.set_xlabel("operation time [s]")
+    ax.legend(frameon=False, fontsize=7, ncol=3)
+    fig.tight_layout()
+    paths.append(out / "chi2.png")
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 3.4))
+    op = [r for r in summary["trials"] if "operate_time" in r]
+    ax.plot([r["operate_time"] for r in op], [r["total_cost"] for r in op], "o-", ms=3, label="operation trials")
+    mark(ax)
+    ax.set_xlabel("operation time [s]")
+    ax.set_ylabel("total cost per trial")
+    ax.legend(frameon=False, fontsize=8)
+    fig.tight_layout()
+    paths.append(out / "cost_over_time.png")
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    return paths

@@ -111,15 +111,31 @@ def rollout(policy: controllers.ControllerParams, model: GPPosterior, m0: Array,
         m, s = carry
         m1, s1 = propagate(m, s, model, policy, spec)
         c, v = expected_cost(spec.cost, m1, s1)
-        return (m1, s1), (m1, s1, c, v)
+        return (m1, s1), (m1, s1, c, v, step_is_valid(s1, c))
 
     body = jax.checkpoint(step) if checkpoint else step
     m0, s0 = jnp.asarray(m0, dtype=float), jnp.asarray(s0, dtype=float)
-    _, (ms, ss, cs, vs) = jax.lax.scan(body, (m0, s0), None, length=spec.horizon)
+    _, (ms, ss, cs, vs, ok) = jax.lax.scan(body, (m0, s0), None, length=spec.horizon)
+    # A numerically broken prediction (indefinite covariance, cost outside [0, 1]) must
+    # never look attractive to the optimiser: it turns every later cost into NaN.
+    bad = jnp.cumsum(~ok) > 0
+    cs = jnp.where(bad, jnp.nan, cs)
     return jnp.concatenate([m0[None], ms]), jnp.concatenate([s0[None], ss]), cs, vs
+
+
+def step_is_valid(s: Array, c: Array, tol: float = 1e-9) -> Array:
+    """A predicted state covariance that is PSD and finite, and an expected cost in [0, 1]."""
+    import jax.numpy as jnp
+
+    scale = jnp.maximum(1.0, jnp.max(jnp.abs(jnp.diag(s))))
+    psd = jnp.linalg.eigvalsh(s)[0] >= -tol * scale
+    return psd & jnp.all(jnp.isfinite(s)) & (c >= -tol) & (c <= 1.0 + tol)
 
 
 def expected_return(policy: controllers.ControllerParams, model: GPPosterior, m0: Array, s0: Array,
                     spec: RolloutSpec) -> Array:
-    """J = sum_{t=1..H} E[c(x_t)] (Eq. (3-3)); the t = 0 term does not depend on the policy."""
+    """J = sum_{t=1..H} E[c(x_t)] (Eq. (3-3)); the t = 0 term does not depend on the policy.
+
+    NaN if any predicted step is numerically invalid (see :func:`rollout`).
+    """
     return rollout(policy, model, m0, s0, spec)[2].sum()

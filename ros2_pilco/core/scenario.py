@@ -263,7 +263,9 @@ class APilcoSettings:
     confidence: float = 0.99
     weights: tuple[float, ...] = ()  # empty: equal weights on the non-excluded states
     excluded_states: tuple[int, ...] = ()
-    decision: Literal["all", "any"] = "all"
+    decision: Literal["all", "any", "k_of_n"] = "all"
+    k: int | None = None  # states that must be out of bounds for decision "k_of_n"
+    consecutive: int = 1  # samples in a row the rule must hold before it fires
     variance_trial_duration: float = 50.0  # zero-input variance trial, s
     warm_start_trials: int = 1  # initial trials with the old controller after a change
 
@@ -272,6 +274,8 @@ class APilcoSettings:
         check(0 < self.confidence < 1, "confidence", "must be in (0, 1)")
         check(self.variance_trial_duration > 0, "variance_trial_duration", "must be > 0")
         check(self.warm_start_trials >= 0, "warm_start_trials", "must be >= 0")
+        check(self.consecutive >= 1, "consecutive", "must be >= 1")
+        check((self.k is not None) == (self.decision == "k_of_n"), "k", "is required by, and only used with, k_of_n")
         check(len(set(self.excluded_states)) == len(self.excluded_states), "excluded_states",
               "must be unique")
         if self.weights:

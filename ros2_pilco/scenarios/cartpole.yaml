@@ -73,6 +73,8 @@ apilco:                       # chapter 7
   confidence: 0.99            # two-sided chi^2 confidence interval (Eq. 7-4, Table A-1)
   weights: [1.0, 1.0, 0.0, 1.0]  # w of Eq. (7-5), normalised to [1/3, 1/3, 0, 1/3]
   excluded_states: [2]        # theta_dot: biased residuals (Figure 7-2a), not used
-  decision: all               # relearn when all non-excluded states exceed their bounds
+  decision: all               # relearn when all non-excluded states exceed their bounds (thesis);
+                              # or any, or k_of_n with k: 2
+  consecutive: 1              # ... on this many samples in a row (M > 1 limits false triggers)
   variance_trial_duration: 50.0  # s of zero input to re-estimate the variance (section 7-1)
   warm_start_trials: 1        # initial trials run with the old controller (section 7-3)

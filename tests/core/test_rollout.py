@@ -98,3 +98,14 @@ def test_rollout_costs_are_in_unit_interval_and_policy_search_descends():
     # the returned policy really has the reported cost
     again = float(expected_return(res.policy, post, scn.initial_state.mu0, scn.initial_state.sigma0, session.spec))
     assert again == pytest.approx(res.predicted_cost, rel=1e-9)
+
+
+def test_invalid_predictions_are_flagged_not_rewarded():
+    from ros2_pilco.core.rollout import step_is_valid
+
+    good = jnp.diag(jnp.array([1.0, 2.0]))
+    indefinite = jnp.array([[1.0, 2.0], [2.0, 1.0]])
+    assert bool(step_is_valid(good, jnp.asarray(0.3)))
+    assert not bool(step_is_valid(indefinite, jnp.asarray(0.3)))
+    assert not bool(step_is_valid(good, jnp.asarray(-0.5)))  # a "negative cost" is a numerical artefact
+    assert not bool(step_is_valid(good.at[0, 0].set(jnp.nan), jnp.asarray(0.3)))

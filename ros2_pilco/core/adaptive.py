@@ -1,0 +1,170 @@
+"""A-PILCO offline (Chapter 7, Appendix B-2): learn, operate, detect a noise change, relearn.
+
+Phases on one simulated clock:
+
+1. *learn* a policy with PILCO at the scenario's noise (σ_ε,π = controller noise);
+2. *operate*: consecutive trials with the policy; every measured transition gives a
+   one-step GP residual (Eqs. (7-1)-(7-3)) that feeds the χ² variance tracker
+   (Eqs. (7-4), (7-5));
+3. on a trigger: a zero-input *variance trial* whose residual fluctuations estimate
+   the new σ (Eq. (7-5)), then a new learning session with σ_ε,π = σ̂ that starts
+   from the policy at hand (``warm_start_trials`` trials with it instead of random
+   input, Section 7-3) and fresh data;
+4. operate again with the new policy (tracker reset to the new σ_ε,π).
+
+The σ schedule's times are seconds from the start of the operation phase.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ros2_pilco.core.noise import NoiseSchedule
+from ros2_pilco.core.offline import SimulatedSystem, TrialLog, initial_trials, learning_iterations, versions
+from ros2_pilco.core.pilco import PilcoSession
+from ros2_pilco.core.residuals import normalised, one_step
+from ros2_pilco.core.scenario import Scenario
+from ros2_pilco.core.tracker import TrackerConfig, VarianceTracker, estimate_sigma
+from ros2_pilco.core.validation import residual_report
+
+
+def tracker_config(scn: Scenario) -> TrackerConfig:
+    """The scenario's A-PILCO tracker settings."""
+    a = scn.apilco
+    return TrackerConfig(window=a.window, confidence=a.confidence, weights=tuple(a.weights),
+                         excluded_states=tuple(a.excluded_states), rule=a.decision, k=a.k,
+                         consecutive=a.consecutive)
+
+
+def trial_residuals(session: PilcoSession, traj: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(predictions [H, D], raw residuals [H, D], gain-normalised residuals [H, D]) of one trial."""
+    y = traj["observations"]
+    pred, res, gain = one_step(session.model, session.layout, y[:-1], traj["actions"], y[1:])
+    return pred, res, normalised(res, gain)
+
+
+def variance_trial(session: PilcoSession, system: SimulatedSystem, duration: float) -> dict[str, Any]:
+    """Zero input for ``duration`` s; σ̂ from the (normalised) one-step residuals, Eq. (7-5)."""
+    scn = session.scenario
+    steps = max(scn.apilco.window, int(round(duration / scn.dt)))
+    f = scn.control_dim
+    traj = system.run(lambda y, t: np.zeros(f), horizon=steps)
+    _, _, r = trial_residuals(session, traj)
+    w = np.asarray(scn.apilco.weights)
+    raw = traj["observations"] - traj["observations"].mean(0)
+    return {"sigma_hat": estimate_sigma(r, w), "sigma_hat_raw_fluctuation": estimate_sigma(raw, w),
+            "steps": steps, "start_time": float(traj["times"][0]), "true_sigma": float(traj["noise_sigma"][-1, 0])}
+
+
+def evaluate(policy_fn: Callable[[np.ndarray], np.ndarray], session: PilcoSession, scn: Scenario, sigma: float,
+             trials: int, seed: int) -> list[float]:
+    """Total true-state cost of ``trials`` trials at constant noise σ (same draws for every policy)."""
+    system = SimulatedSystem(scn, np.random.default_rng(seed), schedule=NoiseSchedule.constant(sigma))
+    return [session.trial_cost(system.run(lambda y, t: policy_fn(y))["states_true"]) for _ in range(trials)]
+
+
+def run_adaptive(scn: Scenario, *, seed: int, schedule: str, learn_trials: int, relearn_trials: int,
+                 operate_seconds: float, warm_start_trials: int | None = None, eval_trials: int = 20,
+                 out: Path | None = None,
+                 progress: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
+    """The whole A-PILCO experiment; returns a JSON-ready summary (time series included)."""
+    rng = np.random.default_rng(seed)
+    warm = scn.apilco.warm_start_trials if warm_start_trials is None else int(warm_start_trials)
+    session = PilcoSession(scn, rng=rng)
+    system = SimulatedSystem(scn, np.random.default_rng(rng.integers(2**63)))
+    log_ = TrialLog(progress, out, {"scenario": scn.name, "seed": seed, "experiment": "adapt"})
+    start = time.perf_counter()
+
+    progress(f"phase 1: learning at sigma = {scn.noise.std} (sigma_pi = {session.sigma_pi})")
+    initial_trials(session, system, log_, random=scn.learning.initial_random_trials)
+    learning_iterations(session, system, log_, learn_trials)
+
+    t_op = system.clock
+    base = NoiseSchedule.parse(schedule)
+    system.schedule = NoiseSchedule(tuple(t + t_op for t in base.times), base.sigmas)
+    cfg = tracker_config(scn)
+    tracker = VarianceTracker(cfg, session.sigma_pi)
+    series: dict[str, list] = {k: [] for k in ("t", "true_sigma", "sigma_pi", "sigma_hat", "chi2", "lower",
+                                               "upper", "triggered")}
+    events: list[dict[str, Any]] = []
+    validation_data: list[tuple[np.ndarray, np.ndarray, float]] = []
+    progress(f"phase 2: operating for {operate_seconds:.0f} s with schedule {schedule!r} (t = 0 at {t_op:.1f} s)")
+    relearned = False
+    operated = 0.0  # seconds of operation (variance trial and relearning not counted)
+    while operated < operate_seconds:
+        traj = system.run(lambda y, t: session.policy.action(y))
+        operated += scn.horizon * scn.dt
+        rec = log_.record(session, "operate", traj)
+        _, res, r = trial_residuals(session, traj)
+        if not relearned:
+            validation_data.append((traj["observations"][1:], traj["observations"][1:] - res,
+                                    float(traj["noise_sigma"][-1, 0])))
+        fired = None
+        for k in range(r.shape[0]):
+            st = tracker.update(r[k])
+            t_k = float(traj["times"][k + 1]) - t_op
+            series["t"].append(t_k)
+            series["true_sigma"].append(float(traj["noise_sigma"][k + 1, 0]))
+            series["sigma_pi"].append(float(session.sigma_pi))
+            series["sigma_hat"].append(float(st.sigma_hat) if st.ready else None)
+            series["chi2"].append([float(v) for v in st.chi2] if st.ready else None)
+            series["lower"].append(float(st.lower) if st.ready else None)
+            series["upper"].append(float(st.upper) if st.ready else None)
+            series["triggered"].append(bool(st.triggered))
+            if st.triggered and fired is None:
+                fired = t_k
+        rec["operate_time"] = float(traj["times"][0]) - t_op
+        if fired is None or relearned:
+            continue
+        relearned = True
+        events.append({"event": "trigger", "t": fired, "true_sigma": system.sigma()})
+        progress(f"trigger at t = {fired:.1f} s (true sigma {system.sigma():.3f}); variance trial "
+                 f"{scn.apilco.variance_trial_duration:.0f} s")
+        vt = variance_trial(session, system, scn.apilco.variance_trial_duration)
+        events.append({"event": "variance_trial", "t": vt["start_time"] - t_op, **vt})
+        progress(f"variance trial: sigma_hat = {vt['sigma_hat']:.4f} (raw fluctuation "
+                 f"{vt['sigma_hat_raw_fluctuation']:.4f}, true {vt['true_sigma']:.4f}); relearning")
+        old = session
+        old_policy = old.policy
+        session = PilcoSession(scn, rng=rng, sigma_pi=vt["sigma_hat"], policy=old.policy)
+        session.hyper = old.hyper  # warm start of the GP hyper-parameters
+        events.append({"event": "relearn_start", "t": system.clock - t_op, "sigma_pi": session.sigma_pi})
+        initial_trials(session, system, log_, warm_start=warm,
+                       random=max(0, scn.learning.initial_random_trials - warm))
+        learning_iterations(session, system, log_, relearn_trials)
+        events.append({"event": "relearn_end", "t": system.clock - t_op})
+        tracker.reset(session.sigma_pi)
+
+    report = None
+    if validation_data:
+        y = np.concatenate([v[0] for v in validation_data])
+        yhat = np.concatenate([v[1] for v in validation_data])
+        rep = residual_report(y, yhat, validation_data[0][2])
+        report = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in rep.items()
+                  if k in ("vaf", "consistent", "ks_pvalue")}
+    comparison = None
+    if relearned:
+        sigma_now = system.sigma()
+        progress(f"evaluating old and new policy over {eval_trials} trials each at sigma = {sigma_now}")
+        old_costs = evaluate(old_policy.action, session, scn, sigma_now, eval_trials, seed + 1)
+        new_costs = evaluate(session.policy.action, session, scn, sigma_now, eval_trials, seed + 1)
+        comparison = {"sigma": sigma_now, "trials": eval_trials, "old_policy_costs": old_costs,
+                      "new_policy_costs": new_costs, "old_mean": float(np.mean(old_costs)),
+                      "new_mean": float(np.mean(new_costs))}
+        progress(f"mean total cost at sigma {sigma_now}: old policy {comparison['old_mean']:.2f}, "
+                 f"relearned policy {comparison['new_mean']:.2f}")
+    ops = [r for r in log_.records if r["kind"] == "operate"]
+    trig = next((e["t"] for e in events if e["event"] == "trigger"), None)
+    after = [r["total_cost"] for r in ops if trig is not None and r["operate_time"] > trig]
+    return {
+        "scenario": scn.name, "seed": seed, "schedule": schedule, "versions": versions(),
+        "trials": log_.records, "events": events, "series": series, "validation": report,
+        "triggered": trig is not None, "trigger_time": trig, "comparison": comparison,
+        "sigma_hat": next((e["sigma_hat"] for e in events if e["event"] == "variance_trial"), None),
+        "operate_cost_after_relearn": float(np.mean(after)) if after else None,
+        "wall_seconds": time.perf_counter() - start, "settings": scn.to_dict(),
+    }
