@@ -1,0 +1,30 @@
+"""A-PILCO offline on the second-order system: detection, variance trial, relearning."""
+
+import json
+
+import pytest
+
+from ros2_pilco.cli import main as cli_main
+
+
+@pytest.mark.slow
+def test_noise_step_is_detected_estimated_and_relearned(tmp_path, capsys):
+    out = tmp_path / "adapt"
+    code = cli_main(["adapt", "--scenario", "second_order", "--set", "learning.policy_iters=30", "--seed", "2",
+                     "--learn-trials", "2", "--relearn-trials", "2", "--operate", "30", "--schedule",
+                     "0.01,10:0.04", "--eval-trials", "4", "--out", str(out)])
+    assert code == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["triggered"]
+    # no false trigger before the step, detection within about one window (N = 30 samples = 3 s)
+    assert 10.0 <= s["trigger_time"] <= 10.0 + 3.5
+    assert s["sigma_hat"] == pytest.approx(0.04, rel=0.10)
+    kinds = [t["kind"] for t in s["trials"]]
+    i = kinds.index("warm")  # relearning starts with the old controller (Section 7-3), then learns
+    assert kinds[i + 1:i + 3] == ["policy", "policy"]
+    assert all(t["sigma_pi"] == pytest.approx(s["sigma_hat"]) for t in s["trials"][i:])
+    assert s["comparison"]["trials"] == 4 and len(s["comparison"]["new_policy_costs"]) == 4
+    for name in ("sigma_tracking.png", "chi2.png", "cost_over_time.png"):
+        assert (out / name).stat().st_size > 1000
+    printed = capsys.readouterr().out
+    assert "trigger at t =" in printed and "variance trial: sigma_hat" in printed
