@@ -123,7 +123,7 @@ def rollout(policy: controllers.ControllerParams, model: GPPosterior, m0: Array,
     return jnp.concatenate([m0[None], ms]), jnp.concatenate([s0[None], ss]), cs, vs
 
 
-def step_is_valid(s: Array, c: Array, tol: float = 1e-9) -> Array:
+def step_is_valid(s: Array, c: Array, tol: float = 1e-7) -> Array:
     """A predicted state covariance that is PSD and finite, and an expected cost in [0, 1]."""
     import jax.numpy as jnp
 

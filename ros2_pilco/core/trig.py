@@ -75,15 +75,29 @@ def sincos_blocks(mu: Array, sig: Array) -> SinCosBlocks:
     e_cos = damp * xp.cos(mu)
     # E[cos(a_i ± a_j)] = exp(-(v_i + v_j ± 2 Σ_ij)/2) cos(μ_i ± μ_j); subtracting the
     # product of the means leaves the factor exp(±Σ_ij) - 1 (Eqs. (A-6)…(A-12) for i = j).
-    outer = 0.5 * damp[:, None] * damp[None, :]
-    em = xp.expm1(sig)  # pairs with the difference a_i - a_j
-    ep = xp.expm1(-sig)  # pairs with the sum a_i + a_j
+    base = -(v[:, None] + v[None, :]) / 2.0  # log of damp_i damp_j
+    em = _half_damped_expm1(sig, base, xp)  # pairs with the difference a_i - a_j
+    ep = _half_damped_expm1(-sig, base, xp)  # pairs with the sum a_i + a_j
     dif = mu[:, None] - mu[None, :]
     add = mu[:, None] + mu[None, :]
-    c_ss = outer * (em * xp.cos(dif) - ep * xp.cos(add))
-    c_cc = outer * (em * xp.cos(dif) + ep * xp.cos(add))
-    c_sc = outer * (ep * xp.sin(add) + em * xp.sin(dif))
+    c_ss = em * xp.cos(dif) - ep * xp.cos(add)
+    c_cc = em * xp.cos(dif) + ep * xp.cos(add)
+    c_sc = ep * xp.sin(add) + em * xp.sin(dif)
     return SinCosBlocks(e_sin, e_cos, c_ss, c_sc, c_cc)
+
+
+def _half_damped_expm1(x: Array, base: Array, xp) -> Array:
+    """``exp(base) (exp(x) - 1) / 2`` without overflow for large variances.
+
+    ``expm1`` keeps tiny variances accurate; for |x| >= 1 the exponents are
+    combined first (``base + x <= 0`` because |Σ_ij| <= (v_i + v_j)/2), so a
+    widely spread angle gives a finite (vanishing) result instead of inf * 0.
+    Both branches see clamped arguments, so neither value nor gradient is NaN.
+    """
+    small = xp.abs(x) < 1.0
+    xs = xp.where(small, x, 0.0)
+    xb = xp.where(small, 0.0, x)
+    return 0.5 * xp.where(small, xp.exp(base) * xp.expm1(xs), xp.exp(base + xb) - xp.exp(base))
 
 
 def _selector(dim: int, angle_idx: tuple[int, ...]) -> np.ndarray:

@@ -163,3 +163,19 @@ def test_jax_gradients_match_finite_differences():
         fd = (f(m0 + h * dm, s0 + h * ds) - f(m0 - h * dm, s0 - h * ds)) / (2 * h)
         ad = float(np.dot(np.asarray(gm), dm) + np.sum(np.asarray(gs) * ds))
         assert abs(ad - fd) <= 1e-4 * max(abs(fd), 1e-8)
+
+
+def test_widely_spread_angles_give_finite_moments_and_gradients():
+    """Late in a rollout an angle's variance can reach hundreds of rad^2 (seen in cart-pole
+    learning): the moments must tend to those of a uniform angle, not overflow to NaN."""
+    enable_jax_x64()
+    import jax
+    import jax.numpy as jnp
+
+    m = np.array([0.3, 2.0])
+    s = np.array([[800.0, 700.0], [700.0, 733.0]])
+    t = trig_moments(m, s, [0, 1])
+    assert np.all(np.isfinite(t.cov)) and np.all(np.isfinite(t.io)) and np.all(np.isfinite(t.mean))
+    np.testing.assert_allclose(np.diag(t.cov), 0.5, atol=1e-12)  # var of sin/cos of a uniform angle
+    g = jax.grad(lambda s_: jnp.sum(trig_moments(jnp.asarray(m), s_, [0, 1]).cov))(jnp.asarray(s))
+    assert np.all(np.isfinite(np.asarray(g)))
