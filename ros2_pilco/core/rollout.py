@@ -91,7 +91,21 @@ def propagate(m: Array, s: Array, model: GPPosterior, policy: controllers.Contro
     delta = gp_moments(model, mj[gi], sj[gi][:, gi])
     c = sj[:d][:, gi] @ delta.io  # cov[x_t, Δ], Eq. (3-29)
     s_next = s + delta.cov + c + c.T
-    return m + delta.mean, 0.5 * (s_next + s_next.T)
+    return m + delta.mean, nearest_psd_shift(0.5 * (s_next + s_next.T))
+
+
+def nearest_psd_shift(s: Array) -> Array:
+    """Shift a symmetric matrix by ``max(0, -λ_min) I`` so it is positive semi-definite.
+
+    The chained Gaussian approximations (noisy-feature cross-covariances, Eq. (3-65);
+    moment matching, Eq. (3-14)) can leave the predicted covariance slightly
+    indefinite (seen: λ_min ≈ -5e-6 at a variance scale of 0.6). Left alone, the
+    expected cost of an indefinite covariance can leave [0, 1] and the optimiser
+    exploits it; the shift is the smallest isotropic correction.
+    """
+    xp = xp_of(s)
+    lam = xp.linalg.eigvalsh(s)[0]
+    return s + xp.maximum(0.0, -lam) * xp.eye(s.shape[0])
 
 
 def rollout(policy: controllers.ControllerParams, model: GPPosterior, m0: Array, s0: Array,
@@ -124,7 +138,7 @@ def rollout(policy: controllers.ControllerParams, model: GPPosterior, m0: Array,
 
 
 def step_is_valid(s: Array, c: Array, tol: float = 1e-7) -> Array:
-    """A predicted state covariance that is PSD and finite, and an expected cost in [0, 1]."""
+    """A finite, PSD predicted covariance and an expected cost in [0, 1] (up to ``tol``)."""
     import jax.numpy as jnp
 
     scale = jnp.maximum(1.0, jnp.max(jnp.abs(jnp.diag(s))))

@@ -109,3 +109,13 @@ def test_invalid_predictions_are_flagged_not_rewarded():
     assert not bool(step_is_valid(indefinite, jnp.asarray(0.3)))
     assert not bool(step_is_valid(good, jnp.asarray(-0.5)))  # a "negative cost" is a numerical artefact
     assert not bool(step_is_valid(good.at[0, 0].set(jnp.nan), jnp.asarray(0.3)))
+
+
+def test_slightly_indefinite_covariances_are_shifted_to_psd():
+    from ros2_pilco.core.rollout import nearest_psd_shift
+
+    a = np.array([[1.0, 0.0], [0.0, -1e-5]])
+    b = nearest_psd_shift(a)
+    assert np.linalg.eigvalsh(b)[0] >= -1e-15 and abs(b[0, 0] - (1.0 + 1e-5)) < 1e-15
+    good = np.diag([2.0, 3.0])
+    np.testing.assert_array_equal(nearest_psd_shift(good), good)
