@@ -1,0 +1,41 @@
+"""Launch plant, controller, monitor and learner on a ROS 2 install (`ros2 launch ros2_pilco ros2_pilco.launch.py`).
+
+Same graph as `ros2-pilco launch` (ros2_pilco/launcher.py): every node in one namespace
+(default /pilco) with the packaged parameters file, e.g.
+
+    ros2 launch ros2_pilco ros2_pilco.launch.py scenario:=cartpole namespace:=pilco respawn:=true
+"""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+NODES = ("plant", "controller", "monitor", "learner")
+
+
+def generate_launch_description():
+    default_params = os.path.join(get_package_share_directory("ros2_pilco"), "config", "pilco.yaml")
+    args = [
+        DeclareLaunchArgument("namespace", default_value="pilco", description="namespace of all nodes"),
+        DeclareLaunchArgument("params_file", default_value=default_params, description="ROS 2 parameters YAML"),
+        DeclareLaunchArgument("scenario", default_value="cartpole", description="scenario name or YAML path"),
+        DeclareLaunchArgument("respawn", default_value="false", description="restart a node that dies"),
+    ]
+    nodes = [
+        Node(
+            package="ros2_pilco",
+            executable=name,
+            name=name,
+            namespace=LaunchConfiguration("namespace"),
+            parameters=[LaunchConfiguration("params_file"), {"scenario": LaunchConfiguration("scenario")}],
+            respawn=LaunchConfiguration("respawn"),
+            respawn_delay=1.0,
+            output="screen",
+        )
+        for name in NODES
+    ]
+    return LaunchDescription(args + nodes)

@@ -1,0 +1,393 @@
+"""The wire contract of the ros2_pilco nodes: message <-> core conversion and QoS profiles.
+
+Every conversion between a ROS message and a core object lives here, and every one of them
+validates its input and raises :class:`ConversionError` (a ``ValueError``) naming the
+problem; nodes catch it, count the rejection and log it, so bad input never crashes a node.
+
+Conventions (also documented in the README):
+
+* ``joint_states`` / ``ground_truth`` (``sensor_msgs/JointState``): one entry per joint of
+  the plant (:class:`JointMap`, from ``core.plants``), ``position``/``velocity`` from the
+  state vector, ``header.stamp`` = simulated time of the sample, an exact multiple of
+  ``dt`` (so the sample index is ``stamp / dt``; the plant also publishes it, see
+  :func:`sample_index_msg`). ``effort`` holds the command actually applied over the step
+  that ENDED at this sample: control ``k`` on joint ``JointMap.actuated[k]``, 0 on
+  unactuated joints. An empty ``effort`` marks the first sample of an episode (after a
+  reset), where no transition ends.
+* ``effort_command`` (``std_msgs/Float64MultiArray``, the ros2_control forward-command
+  convention): ``data`` = the F control values, no layout needed.
+* ``policy`` / ``model``: ``ros2_pilco_msgs/Policy`` and ``GPModel``, arrays as
+  ``NamedArray`` (row-major) in the persistence format (``core.persistence``).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt64MultiArray
+
+from ros2_pilco.core.features import StateLayout
+from ros2_pilco.core.gp import GPPosterior, check_posterior
+from ros2_pilco.core.persistence import FORMAT_VERSION
+from ros2_pilco.core.plants import PLANTS
+from ros2_pilco.core.policy import Policy
+from ros2_pilco_msgs.msg import GPModel, NamedArray
+from ros2_pilco_msgs.msg import Policy as PolicyMsg
+
+# ------------------------------------------------------------------------------ QoS
+#: Measured-state and command streams: reliable (lockstep must not lose a command), depth 10.
+SENSOR_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+#: The learner's recording subscription: deep reader queue so a briefly busy executor drops nothing.
+RECORD_QOS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+#: Policy and model: the last one is kept for late joiners (transient local, depth 1).
+LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Status and diagnostics topics.
+STATUS_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+
+MODEL_ARRAYS = ("X", "beta", "log_ell", "log_sf", "log_sn")
+
+
+class ConversionError(ValueError):
+    """A message that cannot be converted; the text says what is wrong."""
+
+
+# ------------------------------------------------------------------------------ time
+def stamp_from_ns(ns: int) -> Time:
+    """builtin_interfaces/Time from integer nanoseconds (>= 0)."""
+    ns = int(ns)
+    if ns < 0:
+        raise ConversionError(f"time stamp must be >= 0 ns, got {ns}")
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def ns_from_stamp(stamp: Time) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def dt_ns(dt: float) -> int:
+    """The sampling period in integer nanoseconds (stamps are exact multiples of it)."""
+    n = int(round(dt * 1e9))
+    if n <= 0:
+        raise ConversionError(f"dt must be >= 1 ns, got {dt}")
+    return n
+
+
+# ------------------------------------------------------------------------------ joints
+@dataclass(frozen=True)
+class JointMap:
+    """How the state vector [D] and the action [F] map onto JointState entries.
+
+    ``position_idx[j]`` / ``velocity_idx[j]``: state index of joint j's position / velocity
+    (``None``: the joint has no velocity state). ``actuated[k]``: joint that carries control
+    k's effort; the plants drive their first F joints (cart slider, pendulum hinge, ...).
+    """
+
+    joint_names: tuple[str, ...]
+    position_idx: tuple[int, ...]
+    velocity_idx: tuple[int | None, ...]
+    state_dim: int
+    control_dim: int
+    actuated: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        n = len(self.joint_names)
+        if n == 0 or len(self.position_idx) != n or len(self.velocity_idx) != n:
+            raise ValueError(f"joint map needs one position and velocity index per joint, got {self}")
+        used = list(self.position_idx) + [i for i in self.velocity_idx if i is not None]
+        if sorted(used) != list(range(self.state_dim)):
+            raise ValueError(f"joint positions/velocities {used} must cover states 0..{self.state_dim - 1} once")
+        if len(self.actuated) != self.control_dim or not all(0 <= j < n for j in self.actuated):
+            raise ValueError(f"actuated joints {self.actuated} invalid for {n} joints, F={self.control_dim}")
+        if any(v is None for v in self.velocity_idx) and not all(v is None for v in self.velocity_idx):
+            raise ValueError("either every joint or no joint has a velocity state")
+
+    @classmethod
+    def for_plant(cls, plant_name: str, control_dim: int | None = None) -> JointMap:
+        """The joint layout of a ``core.plants`` plant."""
+        if plant_name not in PLANTS:
+            raise ValueError(f"unknown plant {plant_name!r}; known plants: {sorted(PLANTS)}")
+        p = PLANTS[plant_name]
+        f = len(p.control_names) if control_dim is None else int(control_dim)
+        return cls(tuple(p.joint_names), tuple(p.joint_position_idx), tuple(p.joint_velocity_idx),
+                   len(p.state_names), f, tuple(range(f)))
+
+    @property
+    def has_velocity(self) -> bool:
+        return self.velocity_idx[0] is not None
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One measured sample: state y [D], applied action [F] (None at an episode start)."""
+
+    stamp_ns: int
+    state: np.ndarray
+    effort: np.ndarray | None
+
+    @property
+    def episode_start(self) -> bool:
+        return self.effort is None
+
+
+def joint_state_msg(jm: JointMap, x: np.ndarray, stamp_ns: int, effort: np.ndarray | None) -> JointState:
+    """State x [D] (+ the applied action [F] or None at an episode start) -> JointState."""
+    x = np.asarray(x, dtype=float)
+    if x.shape != (jm.state_dim,) or not np.all(np.isfinite(x)):
+        raise ConversionError(f"state must be {jm.state_dim} finite numbers, got {x}")
+    msg = JointState()
+    msg.header.stamp = stamp_from_ns(stamp_ns)
+    msg.name = list(jm.joint_names)
+    msg.position = [float(x[i]) for i in jm.position_idx]
+    if jm.has_velocity:
+        msg.velocity = [float(x[i]) for i in jm.velocity_idx]  # type: ignore[index]
+    if effort is not None:
+        u = np.asarray(effort, dtype=float)
+        if u.shape != (jm.control_dim,) or not np.all(np.isfinite(u)):
+            raise ConversionError(f"effort must be {jm.control_dim} finite numbers, got {effort}")
+        eff = [0.0] * len(jm.joint_names)
+        for k, j in enumerate(jm.actuated):
+            eff[j] = float(u[k])
+        msg.effort = eff
+    return msg
+
+
+def sample_from_joint_state(jm: JointMap, msg: JointState) -> Sample:
+    """JointState -> :class:`Sample`; joints are matched by name (any order).
+
+    Raises ConversionError for missing/unknown/duplicate joint names, wrong array lengths
+    or non-finite values.
+    """
+    names = list(msg.name)
+    if len(names) != len(set(names)):
+        raise ConversionError(f"duplicate joint names {names}")
+    if set(names) != set(jm.joint_names):
+        raise ConversionError(f"joint names {names} do not match the plant's {list(jm.joint_names)}")
+    n = len(names)
+    pos = np.asarray(msg.position, dtype=float)
+    vel = np.asarray(msg.velocity, dtype=float)
+    eff = np.asarray(msg.effort, dtype=float)
+    if pos.shape != (n,):
+        raise ConversionError(f"position has {pos.size} entries for {n} joints")
+    if jm.has_velocity and vel.shape != (n,):
+        raise ConversionError(f"velocity has {vel.size} entries for {n} joints")
+    if eff.size not in (0, n):
+        raise ConversionError(f"effort has {eff.size} entries for {n} joints (want {n} or 0)")
+    order = [names.index(j) for j in jm.joint_names]
+    x = np.empty(jm.state_dim)
+    for j, src in enumerate(order):
+        x[jm.position_idx[j]] = pos[src]
+        vi = jm.velocity_idx[j]
+        if vi is not None:
+            x[vi] = vel[src]
+    if not np.all(np.isfinite(x)):
+        raise ConversionError(f"state contains NaN or inf: {x.tolist()}")
+    u = None
+    if eff.size:
+        u = np.array([eff[order[j]] for j in jm.actuated])
+        if not np.all(np.isfinite(u)):
+            raise ConversionError(f"effort contains NaN or inf: {u.tolist()}")
+    return Sample(ns_from_stamp(msg.header.stamp), x, u)
+
+
+def sample_index_msg(index: int, episode: int, stamp_ns: int) -> UInt64MultiArray:
+    """``plant/sample_index``: data = [sample index k, episode, stamp in ns] of sample k."""
+    msg = UInt64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label="sample,episode,stamp_ns", size=3, stride=3)]
+    msg.data = [int(index), int(episode), int(stamp_ns)]
+    return msg
+
+
+# ------------------------------------------------------------------------------ commands
+def command_msg(u: np.ndarray) -> Float64MultiArray:
+    """Action [F] -> Float64MultiArray (data only, ros2_control forward-command style)."""
+    msg = Float64MultiArray()
+    msg.data = [float(v) for v in np.asarray(u, dtype=float).ravel()]
+    return msg
+
+
+def command_from_msg(msg: Float64MultiArray, control_dim: int) -> np.ndarray:
+    """Float64MultiArray -> action [F]; wrong length or NaN/inf raise ConversionError."""
+    u = np.asarray(msg.data, dtype=float)
+    if u.shape != (control_dim,):
+        raise ConversionError(f"command has {u.size} values, the plant takes {control_dim}")
+    if not np.all(np.isfinite(u)):
+        raise ConversionError(f"command contains NaN or inf: {u.tolist()}")
+    return u
+
+
+# ------------------------------------------------------------------------------ arrays
+def named_arrays(arrays: Mapping[str, Any]) -> list[NamedArray]:
+    out = []
+    for name, a in arrays.items():
+        arr = np.asarray(a, dtype=float)
+        out.append(NamedArray(name=name, shape=[int(s) for s in arr.shape], data=arr.ravel().tolist()))
+    return out
+
+
+def arrays_from_named(items: Sequence[NamedArray], what: str) -> dict[str, np.ndarray]:
+    out: dict[str, np.ndarray] = {}
+    for it in items:
+        shape = tuple(int(s) for s in it.shape)
+        data = np.asarray(it.data, dtype=float)
+        if it.name in out:
+            raise ConversionError(f"{what}: array {it.name!r} given twice")
+        if data.size != math.prod(shape):
+            raise ConversionError(f"{what}: array {it.name!r} has {data.size} values for shape {list(shape)}")
+        if not np.all(np.isfinite(data)):
+            raise ConversionError(f"{what}: array {it.name!r} contains NaN or inf")
+        out[it.name] = data.reshape(shape)
+    return out
+
+
+# ------------------------------------------------------------------------------ policy
+@dataclass(frozen=True)
+class PolicyInfo:
+    policy: Policy
+    session: int
+    trial: int
+
+
+def policy_msg(policy: Policy, *, session: int, trial: int, stamp_ns: int = 0) -> PolicyMsg:
+    """core Policy -> ros2_pilco_msgs/Policy."""
+    arrays, meta = policy.to_arrays()
+    msg = PolicyMsg()
+    msg.header.stamp = stamp_from_ns(stamp_ns)
+    msg.format_version = FORMAT_VERSION
+    msg.session, msg.trial = int(session), int(trial)
+    msg.controller_type = str(meta["controller_type"])
+    msg.state_dim, msg.action_dim = int(meta["state_dim"]), int(policy.action_dim)
+    msg.u_max = [float(u) for u in meta["u_max"]]
+    msg.angle_indices = [int(i) for i in meta["angle_idx"]]
+    msg.sigma_pi = float(meta["sigma_pi"])
+    msg.arrays = named_arrays(arrays)
+    return msg
+
+
+def policy_from_msg(msg: PolicyMsg, state_dim: int, action_dim: int,
+                    angle_idx: Sequence[int] | None = None) -> PolicyInfo:
+    """ros2_pilco_msgs/Policy -> core Policy, checked against the plant's D, F and angles."""
+    if msg.format_version != FORMAT_VERSION:
+        raise ConversionError(f"policy format version {msg.format_version} (this node reads {FORMAT_VERSION})")
+    if msg.state_dim != state_dim or msg.action_dim != action_dim:
+        raise ConversionError(f"policy is for D={msg.state_dim}, F={msg.action_dim}; "
+                              f"the plant has D={state_dim}, F={action_dim}")
+    if angle_idx is not None and list(msg.angle_indices) != list(angle_idx):
+        raise ConversionError(f"policy angle indices {list(msg.angle_indices)} differ from the plant's {list(angle_idx)}")
+    if not (math.isfinite(msg.sigma_pi) and msg.sigma_pi >= 0):
+        raise ConversionError(f"policy sigma_pi must be finite and >= 0, got {msg.sigma_pi}")
+    arrays = arrays_from_named(msg.arrays, "policy")
+    meta = {"controller_type": msg.controller_type, "state_dim": int(msg.state_dim),
+            "angle_idx": list(msg.angle_indices), "u_max": list(msg.u_max), "sigma_pi": float(msg.sigma_pi)}
+    try:
+        pol = Policy.from_arrays(arrays, meta)
+    except ValueError as e:
+        raise ConversionError(f"invalid policy: {e}") from None
+    return PolicyInfo(pol, int(msg.session), int(msg.trial))
+
+
+# ------------------------------------------------------------------------------ model
+@dataclass(frozen=True)
+class ModelInfo:
+    """A received GP model: mean-prediction posterior (``iK`` is not sent) and its layout."""
+
+    posterior: GPPosterior
+    layout: StateLayout
+    action_dim: int
+    sigma_pi: float
+    session: int
+    trial: int
+
+
+def model_msg(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any], *, session: int, trial: int,
+              stamp_ns: int = 0) -> GPModel:
+    """GP model (``PilcoSession.model_arrays()``) -> ros2_pilco_msgs/GPModel.
+
+    Only what the one-step mean needs is sent (``iK`` stays in the learner's artefacts).
+    """
+    msg = GPModel()
+    msg.header.stamp = stamp_from_ns(stamp_ns)
+    msg.format_version = FORMAT_VERSION
+    msg.session, msg.trial = int(session), int(trial)
+    msg.state_dim, msg.action_dim = int(meta["state_dim"]), int(meta["action_dim"])
+    msg.angle_indices = [int(i) for i in meta["angle_idx"]]
+    msg.sigma_pi = float(meta["sigma_pi"])
+    msg.arrays = named_arrays({k: arrays[k] for k in MODEL_ARRAYS})
+    return msg
+
+
+def model_from_msg(msg: GPModel, state_dim: int, action_dim: int,
+                   angle_idx: Sequence[int] | None = None) -> ModelInfo:
+    """ros2_pilco_msgs/GPModel -> :class:`ModelInfo`; shapes checked against D, F, angles."""
+    if msg.format_version != FORMAT_VERSION:
+        raise ConversionError(f"model format version {msg.format_version} (this node reads {FORMAT_VERSION})")
+    if msg.state_dim != state_dim or msg.action_dim != action_dim:
+        raise ConversionError(f"model is for D={msg.state_dim}, F={msg.action_dim}; "
+                              f"the plant has D={state_dim}, F={action_dim}")
+    if angle_idx is not None and list(msg.angle_indices) != list(angle_idx):
+        raise ConversionError(f"model angle indices {list(msg.angle_indices)} differ from the plant's {list(angle_idx)}")
+    if not (math.isfinite(msg.sigma_pi) and msg.sigma_pi >= 0):
+        raise ConversionError(f"model sigma_pi must be finite and >= 0, got {msg.sigma_pi}")
+    a = arrays_from_named(msg.arrays, "model")
+    missing = [k for k in MODEL_ARRAYS if k not in a]
+    if missing:
+        raise ConversionError(f"model lacks arrays {missing}")
+    try:
+        lay = StateLayout(int(msg.state_dim), tuple(int(i) for i in msg.angle_indices))
+        post = GPPosterior(a["X"], a["beta"], None, a["log_ell"], a["log_sf"], a["log_sn"])
+        e, _, d_in = check_posterior(post, need_iK=False)
+    except ValueError as e:
+        raise ConversionError(f"invalid model: {e}") from None
+    if e != state_dim or d_in != lay.feature_dim + action_dim:
+        raise ConversionError(f"model has E={e} outputs and {d_in} inputs; want E={state_dim} and "
+                              f"{lay.feature_dim + action_dim} inputs (features + actions)")
+    return ModelInfo(post, lay, int(msg.action_dim), float(msg.sigma_pi), int(msg.session), int(msg.trial))
+
+
+# ------------------------------------------------------------------------------ reset
+_RESET_RE = re.compile(r"episode=(\d+) sample=(\d+) stamp_ns=(\d+)")
+
+
+def reset_message(episode: int, index: int, stamp_ns: int, x0: np.ndarray) -> str:
+    """The ``plant/reset`` (std_srvs/Trigger) answer; machine-readable prefix, see parse_reset_message."""
+    return (f"episode={int(episode)} sample={int(index)} stamp_ns={int(stamp_ns)} "
+            f"x0={np.array2string(np.asarray(x0), precision=4, separator=',')}")
+
+
+def parse_reset_message(text: str) -> tuple[int, int, int]:
+    """(episode, first sample index, first sample stamp in ns) from a reset answer."""
+    m = _RESET_RE.search(text)
+    if m is None:
+        raise ConversionError(f"not a plant reset answer: {text!r}")
+    return int(m.group(1)), int(m.group(2)), int(m.group(3))
+
+
+# ------------------------------------------------------------------------------ diagnostics
+def diagnostic_status(name: str, level: bytes, message: str, values: Mapping[str, Any],
+                      hardware_id: str = "ros2_pilco") -> DiagnosticStatus:
+    """A DiagnosticStatus (``level``: DiagnosticStatus.OK/WARN/ERROR) with ``values`` as
+    KeyValue strings (floats with 6 significant digits)."""
+    def fmt(v: Any) -> str:
+        if isinstance(v, float):
+            return f"{v:.6g}"
+        return str(v)
+
+    return DiagnosticStatus(level=level, name=name,
+                            message=message, hardware_id=hardware_id,
+                            values=[KeyValue(key=str(k), value=fmt(v)) for k, v in values.items()])
+
+
+def diagnostic_values(status: DiagnosticStatus) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}

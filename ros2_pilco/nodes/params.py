@@ -1,0 +1,158 @@
+"""Parameter declaration with descriptors, and validated run-time changes.
+
+Every node parameter is a :class:`ParamSpec` (name, default, description, numeric range or
+allowed values, read-only flag). :func:`declare` declares them with a
+``ParameterDescriptor`` so ``ros2 param describe`` shows the description and range, and
+values come from the parameters file or ``--ros-args -p name:=value`` as usual.
+:class:`ParamWatcher` validates proposed changes (range/choices plus a node-specific check
+that sees the whole candidate configuration) in an on-set callback, returning a
+``SetParametersResult`` with the reason on rejection, and applies accepted changes in a
+post-set callback.
+
+ROS parameters are statically typed: a double parameter must be given as ``1.0``, not ``1``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+Values = dict[str, Any]
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: ``default`` fixes the type (bool, int, float, str or a non-empty list).
+
+    ``array_type``: for list parameters whose default may be empty (``"int"`` / ``"double"`` /
+    ``"string"``). ``low``/``high``: inclusive numeric range (both or neither).
+    ``choices``: allowed string values. ``read_only``: only settable at start-up.
+    """
+
+    name: str
+    default: Any
+    description: str
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] = ()
+    read_only: bool = False
+    array_type: str | None = None
+
+    def descriptor(self) -> ParameterDescriptor:
+        d = ParameterDescriptor(name=self.name, description=self.description, read_only=self.read_only)
+        if (self.low is None) != (self.high is None):
+            raise ValueError(f"parameter {self.name}: give both low and high or neither")
+        if self.low is not None:
+            if isinstance(self.default, bool) or not isinstance(self.default, (int, float)):
+                raise ValueError(f"parameter {self.name}: a range needs a numeric default")
+            if isinstance(self.default, int):
+                d.integer_range = [IntegerRange(from_value=int(self.low), to_value=int(self.high), step=1)]
+            else:
+                d.floating_point_range = [FloatingPointRange(from_value=float(self.low),
+                                                             to_value=float(self.high), step=0.0)]
+        if self.choices:
+            d.additional_constraints = "one of: " + ", ".join(self.choices)
+        return d
+
+    def check(self, value: Any) -> str | None:
+        """Reason why ``value`` is not acceptable, or None (ranges are checked by rclpy too)."""
+        if self.choices and value not in self.choices:
+            return f"{self.name} must be one of {', '.join(self.choices)}; got {value!r}"
+        if self.low is not None and not (self.low <= value <= self.high):  # type: ignore[operator]
+            return f"{self.name} must lie in [{self.low}, {self.high}]; got {value!r}"
+        return None
+
+
+_ARRAY_TYPES = {"int": Parameter.Type.INTEGER_ARRAY, "double": Parameter.Type.DOUBLE_ARRAY,
+                "string": Parameter.Type.STRING_ARRAY}
+
+
+def declare(node: Node, specs: Sequence[ParamSpec]) -> Values:
+    """Declare ``specs`` on ``node``; return the effective values (overrides applied).
+
+    Raises ValueError when a start-up value violates its choices (rclpy itself rejects
+    out-of-range numbers and wrong types).
+    """
+    values: Values = {}
+    for spec in specs:
+        if spec.array_type is not None and not spec.default:
+            p = node.declare_parameter(spec.name, _ARRAY_TYPES[spec.array_type], spec.descriptor())
+            value = [] if p.value is None else list(p.value)
+        else:
+            p = node.declare_parameter(spec.name, spec.default, spec.descriptor())
+            value = _plain(p.value)
+        reason = spec.check(value)
+        if reason is not None:
+            raise ValueError(f"{node.get_fully_qualified_name()}: {reason}")
+        values[spec.name] = value
+    return values
+
+
+def _plain(value: Any) -> Any:
+    if value is None:
+        return []
+    if isinstance(value, (list, tuple)) or hasattr(value, "tolist"):
+        return list(value)
+    return value
+
+
+class ParamWatcher:
+    """Validate and apply run-time parameter changes for a set of specs.
+
+    ``validate(candidate, changed)`` sees the full candidate configuration (current values
+    with the proposed changes) and the names being changed; it raises ValueError to reject.
+    ``apply(values, changed)`` runs after rclpy stored the new values.
+    """
+
+    def __init__(self, node: Node, specs: Sequence[ParamSpec], values: Mapping[str, Any],
+                 validate: Callable[[Values, set[str]], None] | None = None,
+                 apply: Callable[[Values, set[str]], None] | None = None) -> None:
+        self._node = node
+        self._specs = {s.name: s for s in specs}
+        self.values: Values = dict(values)
+        self._validate = validate
+        self._apply = apply
+        node.add_on_set_parameters_callback(self._on_set)
+        node.add_post_set_parameters_callback(self._post_set)
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        mine = [p for p in params if p.name in self._specs]
+        if not mine:
+            return SetParametersResult(successful=True)
+        candidate = dict(self.values)
+        for p in mine:
+            value = _plain(p.value)
+            reason = self._specs[p.name].check(value)
+            if reason is not None:
+                return self._reject(reason)
+            candidate[p.name] = value
+        if self._validate is not None:
+            try:
+                self._validate(candidate, {p.name for p in mine})
+            except ValueError as e:
+                return self._reject(str(e))
+        return SetParametersResult(successful=True)
+
+    def _reject(self, reason: str) -> SetParametersResult:
+        self._node.get_logger().warning(f"parameter change rejected: {reason}")
+        return SetParametersResult(successful=False, reason=reason)
+
+    def _post_set(self, params: list[Parameter]) -> None:
+        mine = [p for p in params if p.name in self._specs]
+        if not mine:
+            return
+        changed = set()
+        for p in mine:
+            self.values[p.name] = _plain(p.value)
+            changed.add(p.name)
+        self._node.get_logger().info("parameters changed: " + ", ".join(f"{n}={self.values[n]!r}" for n in sorted(changed)))
+        if self._apply is not None:
+            try:
+                self._apply(dict(self.values), changed)
+            except Exception as e:  # noqa: BLE001 - validated already; never crash the node
+                self._node.get_logger().error(f"applying {sorted(changed)} failed: {e}")

@@ -1,0 +1,99 @@
+"""`ros2-pilco launch` over real DDS: nodes talk, SIGINT stops all cleanly, a death fails or respawns.
+
+Also checks the parameters file documents every parameter the nodes declare, and that the
+ROS launch file (which needs `launch_ros`, absent here) is valid Python naming real executables.
+"""
+
+from __future__ import annotations
+
+import ast
+import os
+import re
+import signal
+from pathlib import Path
+
+from rcl_interfaces.srv import GetParameters, ListParameters
+from sensor_msgs.msg import JointState
+
+from ros2_pilco.launcher import DEFAULT_PARAMS
+from ros2_pilco.nodes import conversions as conv
+from tests.ros.harness import wait_until
+from tests.ros.node_helpers import NS, set_params
+
+ROOT = Path(__file__).resolve().parents[2]
+RCLPY_BUILTIN = {"use_sim_time", "start_type_description_service"}  # declared by rclpy on every node
+
+
+def _pid(proc, node: str, nth: int = 1) -> int:
+    pids = re.findall(rf"\[launch\] started {node} \(pid (\d+)\)", proc.output())
+    return int(pids[nth - 1]) if len(pids) >= nth else 0
+
+
+def _launch(ros, *args: str, name: str = "launch"):
+    return ros.start(name, "ros2-pilco", "launch", *args)
+
+
+def test_launch_all_nodes_talk_params_documented_and_sigint_stops_all(ros, tmp_path):
+    launch = _launch(ros, "--data-dir", str(tmp_path / "data"), "--param", "learner:auto_start=false",
+                     "--param", "plant:real_time_factor=5.0")
+    for n in ("plant", "controller", "monitor", "learner"):
+        ros.wait_for_node(n, timeout=30)
+    states = ros.subscribe(JointState, f"{NS}/joint_states", conv.SENSOR_QOS)
+    wait_until(lambda: ros.node.count_subscribers(f"{NS}/effort_command") >= 2, 20, "command subscribers")
+    assert set_params(ros, "controller", mode="random")[0].successful
+    # the plant applies the controller's random commands: the loop is closed across processes
+    states.wait_for(5, timeout=20, where=lambda m: len(m.effort) and abs(m.effort[0]) > 1e-6)
+
+    # command-line overrides beat the parameters file
+    got = ros.call(GetParameters, f"{NS}/plant/get_parameters", GetParameters.Request(names=["real_time_factor"]))
+    assert got.values[0].double_value == 5.0
+    assert (tmp_path / "data" / "journal.jsonl").is_file()
+
+    text = DEFAULT_PARAMS.read_text()
+    for n in ("plant", "controller", "monitor", "learner"):
+        names = ros.call(ListParameters, f"{NS}/{n}/list_parameters", ListParameters.Request()).result.names
+        missing = [p for p in names if p not in RCLPY_BUILTIN
+                   and not re.search(rf"^\s*#?\s*{re.escape(p)}:", text, re.M)]
+        assert not missing, f"{n} parameters not documented in {DEFAULT_PARAMS.name}: {missing}"
+    assert launch.stop(signal.SIGINT, timeout=30) == 0, launch.output()
+    out = launch.output()
+    for n in ("plant", "controller", "monitor", "learner"):
+        assert f"[launch] {n} stopped (code 0)" in out, out
+
+
+def test_a_killed_node_fails_the_launch_and_respawn_restarts_it(ros):
+    launch = _launch(ros, "--nodes", "plant", "controller")
+    ros.wait_for_node("plant", timeout=30)
+    pid = wait_until(lambda: _pid(launch, "plant"), 10, "plant pid")
+    os.kill(pid, signal.SIGKILL)
+    wait_until(lambda: not launch.alive(), 30, "launcher exit")
+    assert launch.proc.returncode != 0
+    assert "plant exited unexpectedly with code -9" in launch.output()
+    assert "[launch] controller stopped (code 0)" in launch.output()
+
+    respawn = _launch(ros, "--nodes", "plant", "controller", "--respawn", name="launch_respawn")
+    wait_until(lambda: _pid(respawn, "plant"), 30, "plant pid")
+    states = ros.subscribe(JointState, f"{NS}/joint_states", conv.SENSOR_QOS)
+    states.wait_for(2, timeout=30)
+    os.kill(_pid(respawn, "plant"), signal.SIGKILL)
+    wait_until(lambda: "respawned plant (1/20)" in respawn.output(), 30, "respawn")
+    new_pid = wait_until(lambda: _pid(respawn, "plant", 2), 10, "new plant pid")
+    assert new_pid != _pid(respawn, "plant") and respawn.alive()
+    fresh = ros.subscribe(JointState, f"{NS}/joint_states", conv.SENSOR_QOS)
+    fresh.wait_for(3, timeout=30)  # the old plant is dead: these come from the respawned one
+    assert respawn.stop(signal.SIGINT, timeout=30) == 0, respawn.output()
+
+
+def test_ros_launch_file_is_valid_and_names_installed_executables():
+    path = ROOT / "launch" / "ros2_pilco.launch.py"
+    tree = ast.parse(path.read_text(), filename=str(path))
+    compile(tree, str(path), "exec")
+    assert any(isinstance(n, ast.FunctionDef) and n.name == "generate_launch_description" for n in tree.body)
+    nodes = next(n for n in tree.body if isinstance(n, ast.Assign) and n.targets[0].id == "NODES")
+    names = ast.literal_eval(nodes.value)
+    assert set(names) == {"plant", "controller", "monitor", "learner"}
+    for n in names:  # colcon installs resource/nodes/<n> as lib/ros2_pilco/<n> (setup.py)
+        assert (ROOT / "resource" / "nodes" / n).is_file()
+    setup = (ROOT / "setup.py").read_text()
+    assert "launch/*.launch.py" in setup and "ros2_pilco/config/*.yaml" in setup
+    assert '"config", "pilco.yaml"' in path.read_text()

@@ -1,0 +1,131 @@
+"""Learner node over real DDS: durable recording across kill -9, busy retrain, one short session."""
+
+from __future__ import annotations
+
+import re
+import signal
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import JointState
+
+from ros2_pilco.core.persistence import Journal, load_artifact
+from ros2_pilco.core.policy import Policy
+from ros2_pilco.core.scenario import load_scenario
+from ros2_pilco.nodes import conversions as conv
+from ros2_pilco.nodes.learner import load_trial
+from ros2_pilco_msgs.msg import LearnerStatus
+from ros2_pilco_msgs.msg import Policy as PolicyMsg
+from ros2_pilco_msgs.srv import Retrain
+from tests.ros.harness import wait_until
+from tests.ros.node_helpers import NS, diag, start_node, write_scenario
+
+DT_NS = conv.dt_ns(load_scenario("cartpole").dt)
+JM = conv.JointMap.for_plant("cartpole")
+
+
+def _recorded(msg: LearnerStatus) -> int:
+    return int(re.search(r"recorded=(\d+)", msg.message).group(1))
+
+
+def _journal_samples(path) -> list[dict]:
+    return [r for r in Journal(path).replay() if r["type"] == "sample"]
+
+
+def test_recording_survives_kill_9_and_a_torn_line(ros, tmp_path):
+    data = tmp_path / "data"
+    plant = start_node(ros, "plant", params={"real_time_factor": 5.0})
+    published = ros.subscribe(JointState, f"{NS}/joint_states", conv.SENSOR_QOS)
+    status = ros.subscribe(LearnerStatus, f"{NS}/learner/status", conv.STATUS_QOS)
+    published.wait_for(5, timeout=30)  # the probe sees the stream before the learner starts
+    learner = start_node(ros, "learner", params={"data_dir": str(data), "auto_start": False,
+                                                 "status_period": 0.1})
+    last = status.wait_for(1, timeout=30, where=lambda m: _recorded(m) >= 40)[-1]
+    learner.kill()  # kill -9 mid-recording
+    acknowledged = max(_recorded(m) for m in status.snapshot())
+    journal = data / "journal.jsonl"
+    before = _journal_samples(journal)
+    stamps = [r["stamp_ns"] for r in before]
+    assert len(before) >= acknowledged >= _recorded(last), "every sample reported as recorded is on disk"
+    assert np.all(np.diff(stamps) == DT_NS), "no sample missing while the learner ran"
+    pub = {conv.ns_from_stamp(m.header.stamp): m for m in published.snapshot()}
+    seen = [r for r in before if r["stamp_ns"] in pub]  # the probe joined a little later
+    assert len(seen) >= 20
+    for r in seen:  # the journal holds exactly what was published
+        m = pub[r["stamp_ns"]]
+        np.testing.assert_array_equal(np.asarray(r["y"]), conv.sample_from_joint_state(JM, m).state)
+        assert r["u"] == list(m.effort)[:1]
+
+    with open(journal, "ab") as f:  # a torn last line, as a crash mid-write leaves it
+        f.write(b'0badc0de {"type":"sample","stamp_ns":12')
+    learner = start_node(ros, "learner", "learner2", params={"data_dir": str(data), "auto_start": False,
+                                                             "status_period": 0.1})
+    wait_until(lambda: f"{len(before)} samples recorded, no session yet" in learner.output(), 30, "resume log")
+    status.wait_for(1, timeout=30, where=lambda m: _recorded(m) >= len(before) + 30)
+    assert learner.stop(signal.SIGTERM) == 0, learner.output()
+    after = _journal_samples(journal)
+    assert after[: len(before)] == before, "old records untouched"
+    new = [r["stamp_ns"] for r in after[len(before):]]
+    assert len(new) >= 30 and np.all(np.diff(new) == DT_NS) and new[0] > stamps[-1]
+    assert "torn" in learner.output()
+    assert plant.stop() == 0, plant.output()
+
+
+def test_busy_retrain_short_session_and_resume_in_operation(ros, tmp_path):
+    scn = write_scenario(tmp_path, name="short", horizon=10, **{"learning.max_trials": 1})
+    data = tmp_path / "data"
+    common = {"scenario": str(scn)}
+    learner_params = {**common, "data_dir": str(data), "auto_start": False, "max_trials": 0,
+                      "service_timeout": 20.0, "status_period": 0.1, "variance_trial_duration": 1.0}
+    learner = start_node(ros, "learner", params=learner_params)
+    ctrl = start_node(ros, "controller", params={**common, "diagnostics_period": 0.2})
+    status = ros.subscribe(LearnerStatus, f"{NS}/learner/status", conv.STATUS_QOS)
+    diags = ros.subscribe(DiagnosticArray, "/diagnostics", conv.STATUS_QOS)
+    ros.wait_for_service(f"{NS}/learner/retrain")
+    first = ros.call(Retrain, f"{NS}/learner/retrain", Retrain.Request(sigma_pi=0.02, reason="test"))
+    assert first.accepted and first.session == 1, first.message
+    # no plant yet: the session waits for plant/reset, so a second request finds it busy
+    second = ros.call(Retrain, f"{NS}/learner/retrain", Retrain.Request(reason="again"))
+    assert not second.accepted and second.message.startswith("busy: session 1 is random_trial"), second.message
+
+    plant = start_node(ros, "plant", params={**common, "mode": "lockstep", "command_timeout": 2.0})
+    done = status.wait_for(1, timeout=60, where=lambda m: m.phase == "operating")[-1]
+    assert done.session == 1 and done.trial == 1 and done.data_points == 10 and len(done.trial_costs) == 1
+    assert abs(done.sigma_pi - 0.02) < 1e-12
+    assert re.search(r"session 1 trial 0 \(random\): data points 10, model 0.0 s, policy 0.0 s, "
+                     r"trial cost \d+\.\d+, solved False", learner.output()), learner.output()
+    obs, act, meta = load_trial(data / "trials" / "s001_t000_random.npz")
+    assert obs.shape == (11, 4) and act.shape == (10, 1) and meta["kind"] == "random"
+    assert np.all(np.abs(act) <= load_scenario(scn).controller.u_max) and np.std(act) > 1.0
+    # the trial is exactly what was journalled: the reset sample and the next 10 samples
+    samples = _journal_samples(data / "journal.jsonl")
+    start = next(i for i, r in enumerate(samples) if r["u"] == [] and np.allclose(r["y"], obs[0]))
+    np.testing.assert_array_equal([r["y"] for r in samples[start:start + 11]], obs)
+    np.testing.assert_array_equal([r["u"] for r in samples[start + 1:start + 11]], act)
+    # hand-over: the controller runs the session's policy
+    wait_until(lambda: [d for d in diag(diags, f"{NS}/controller") if d["mode"] == "policy"
+                        and d["policy_session"] == "1"], 20, "controller in policy mode")
+
+    # an A-PILCO relearn: variance trial (zero input), then a warm-start trial with the old policy
+    req = Retrain.Request(sigma_pi=0.03, warm_start_trials=1, variance_trial=True, reason="noise changed")
+    assert ros.call(Retrain, f"{NS}/learner/retrain", req).accepted
+    done2 = status.wait_for(1, timeout=60, where=lambda m: m.phase == "operating" and m.session == 2)[-1]
+    assert done2.trial == 2 and done2.data_points == 10 and abs(done2.sigma_pi - 0.03) < 1e-12
+    v_obs, v_act, v_meta = load_trial(data / "trials" / "s002_t000_variance.npz")
+    assert v_obs.shape == (11, 4) and np.all(v_act == 0.0)  # variance_trial_duration 1 s = 10 steps
+    w_obs, w_act, _ = load_trial(data / "trials" / "s002_t001_warm_start.npz")
+    old = Policy.from_arrays(*load_artifact(data / "policies" / "s002_start.npz", "policy"))
+    np.testing.assert_allclose(w_act, old.action(w_obs[:-1]), rtol=1e-9, atol=1e-9)
+    assert "variance trial without a model" in learner.output()
+    assert learner.stop() == 0, learner.output()
+
+    # restart on the same directory: the finished session goes straight to operation
+    policies = ros.subscribe(PolicyMsg, f"{NS}/policy", conv.LATCHED_QOS)
+    learner = start_node(ros, "learner", "learner2", params=learner_params)
+    wait_until(lambda: "session 2 (finished) with 2 trials" in learner.output(), 30, "resume log")
+    again = status.wait_for(1, timeout=30, where=lambda m: m.phase == "operating" and
+                            _recorded(m) > _recorded(done2))[-1]
+    assert again.session == 2 and again.trial_costs == done2.trial_costs and again.data_points == 10
+    policies.wait_for(1, timeout=20, where=lambda m: m.session == 2)
+    for p in (learner, plant, ctrl):
+        assert p.stop() == 0, p.output()

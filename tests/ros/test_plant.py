@@ -1,0 +1,148 @@
+"""Plant node over real DDS: real-time rate, lockstep stepping, reset, watchdog, run-time noise."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, UInt64MultiArray
+from std_srvs.srv import Trigger
+
+from ros2_pilco.core.plants import make_plant, simulate_step
+from ros2_pilco.core.scenario import load_scenario
+from ros2_pilco.nodes import conversions as conv
+from tests.ros.harness import wait_until
+from tests.ros.node_helpers import NS, eps_pairs, set_params, set_params_atomically, start_node
+
+SCN = load_scenario("cartpole")
+JM = conv.JointMap.for_plant("cartpole")
+DT_NS = conv.dt_ns(SCN.dt)
+
+
+def _state(msg: JointState) -> np.ndarray:
+    return conv.sample_from_joint_state(JM, msg).state
+
+
+def test_realtime_rate_reset_and_watchdog(ros):
+    plant = start_node(ros, "plant", params={"command_timeout": 0.3})
+    states = ros.subscribe(JointState, f"{NS}/joint_states", conv.SENSOR_QOS)
+    truth = ros.subscribe(JointState, f"{NS}/ground_truth", conv.SENSOR_QOS)
+    index = ros.subscribe(UInt64MultiArray, f"{NS}/plant/sample_index", conv.SENSOR_QOS)
+    ros.wait_for_node("plant")
+    first = len(states.wait_for(1))
+    msgs = states.wait_for(first + 15)[first:]
+    stamps = np.array([conv.ns_from_stamp(m.header.stamp) for m in msgs])
+    assert np.all(np.diff(stamps) == DT_NS), "stamps are consecutive multiples of dt"
+    wall = np.diff(states.stamps[first:first + 15])
+    assert abs(np.mean(wall) - SCN.dt) < 0.015, f"mean wall period {np.mean(wall):.4f} s, want {SCN.dt}"
+    # no command yet: the watchdog applies zero force
+    assert all(list(m.effort) == [0.0, 0.0] for m in msgs)
+    idx = {int(m.data[2]): int(m.data[0]) for m in index.wait_for(10)}
+    assert all(idx[s] == s // DT_NS for s in stamps if s in idx), "sample index = stamp / dt"
+
+    # reset: an episode-start sample (empty effort) at the announced stamp, state ~ N(mu0, Sigma0)
+    resp = ros.call(Trigger, f"{NS}/plant/reset", Trigger.Request())
+    assert resp.success, resp.message
+    episode, k0, stamp0 = conv.parse_reset_message(resp.message)
+    assert episode == 1 and stamp0 == k0 * DT_NS
+    start = truth.wait_for(1, where=lambda m: conv.ns_from_stamp(m.header.stamp) == stamp0)[0]
+    assert list(start.effort) == []
+    x0 = _state(start)
+    assert np.all(np.abs(x0 - SCN.initial_state.mu0) < 5 * np.sqrt(np.diag(SCN.initial_state.sigma0)))
+
+    # commands are applied (zero-order hold) and the watchdog zeroes them when they stop
+    pub = ros.node.create_publisher(Float64MultiArray, f"{NS}/effort_command", conv.SENSOR_QOS)
+    stop = threading.Event()
+
+    def drive():
+        while not stop.is_set():
+            pub.publish(conv.command_msg(np.array([3.0])))
+            stop.wait(0.02)
+
+    t = threading.Thread(target=drive, daemon=True)
+    t.start()
+    states.wait_for(3, where=lambda m: list(m.effort) == [3.0, 0.0])
+    pub.publish(conv.command_msg(np.array([1.0, 2.0])))  # wrong length: rejected, not applied
+    pub.publish(conv.command_msg(np.array([np.nan])))
+    stop.set()
+    t.join()
+    last = conv.ns_from_stamp(states.last().header.stamp)
+    states.wait_for(2, where=lambda m: list(m.effort) == [0.0, 0.0] and conv.ns_from_stamp(m.header.stamp) > last)
+    wait_until(lambda: "watchdog: commands resumed" in plant.output() and
+               plant.output().count("watchdog: no command") >= 2, 10, "watchdog log lines")
+    assert "rejected command #2" in plant.output() or "rejected command #1" in plant.output()
+    assert plant.stop() == 0, plant.output()
+
+
+def test_lockstep_follows_commands_and_integrates_the_dynamics(ros):
+    plant = start_node(ros, "plant", params={"mode": "lockstep", "command_timeout": 2.0})
+    truth = ros.subscribe(JointState, f"{NS}/ground_truth", conv.SENSOR_QOS)
+    pub = ros.node.create_publisher(Float64MultiArray, f"{NS}/effort_command", conv.SENSOR_QOS)
+    rng = np.random.default_rng(0)
+    sent: dict[int, float] = {}
+
+    def answer(msg: JointState) -> None:  # act as the controller: one command per sample
+        u = float(rng.uniform(-10, 10))
+        sent[conv.ns_from_stamp(msg.header.stamp)] = u
+        pub.publish(conv.command_msg(np.array([u])))
+
+    ros.node.create_subscription(JointState, f"{NS}/joint_states", answer, conv.SENSOR_QOS)
+    ros.wait_for_node("plant")
+    wait_until(lambda: ros.node.count_subscribers(f"{NS}/effort_command") >= 1, 20, "plant subscription")
+    # the first sample may predate discovery; the watchdog (2 s) then steps once with zero force
+    truth.wait_for(150, timeout=30)
+    rate = 100 / (truth.stamps[149] - truth.stamps[49])
+    assert rate > 30, f"lockstep runs at {rate:.0f} samples/s, far faster than real time (10/s)"
+    # a reset while the answer to the current sample is in flight: that stale answer is dropped
+    for _ in range(3):
+        n = len(truth)
+        stamp0 = conv.parse_reset_message(ros.call(Trigger, f"{NS}/plant/reset", Trigger.Request()).message)[2]
+        truth.wait_for(n + 30, timeout=30)
+    msgs = truth.snapshot()
+    plant_model = make_plant(SCN.plant.name, **dict(SCN.plant.params))
+    checked = 0
+    for a, b in zip(msgs[40:], msgs[41:]):
+        sa, sb = conv.ns_from_stamp(a.header.stamp), conv.ns_from_stamp(b.header.stamp)
+        assert sb - sa == DT_NS
+        if not b.effort:  # episode start after a reset: no transition ends here
+            continue
+        u = np.array([b.effort[0]])
+        assert sent[sa] == u[0], "the command answering sample k is applied over step k -> k+1"
+        expect = simulate_step(plant_model, _state(a), u, SCN.dt)
+        np.testing.assert_allclose(_state(b), expect, rtol=1e-8, atol=1e-9)
+        checked += 1
+    assert checked >= 180 and sum(not m.effort for m in msgs) >= 3 and stamp0 > 0
+    assert plant.stop() == 0, plant.output()
+
+
+def test_noise_sigma_and_kind_change_at_run_time(ros):
+    plant = start_node(ros, "plant", params={"real_time_factor": 10.0, "noise.std": 0.01})
+    states = ros.subscribe(JointState, f"{NS}/joint_states", conv.SENSOR_QOS)
+    truth = ros.subscribe(JointState, f"{NS}/ground_truth", conv.SENSOR_QOS)
+    ros.wait_for_node("plant")
+    states.wait_for(160, timeout=30)
+    eps = eps_pairs(states.snapshot()[-150:], truth.snapshot())
+    # 150 samples x 4 states of N(0, 0.01^2): relative s.e. of the variance sqrt(2/600) = 6 %
+    assert eps.shape[0] >= 140 and abs(eps.var() / 0.01**2 - 1) < 0.3
+
+    results = set_params(ros, "plant", noise__std=0.05)
+    assert results[0].successful, results[0].reason
+    n = len(states)
+    states.wait_for(n + 160, timeout=30)
+    eps = eps_pairs(states.snapshot()[n + 5:], truth.snapshot())
+    assert abs(eps.var() / 0.05**2 - 1) < 0.3, eps.var()
+
+    # invalid changes are refused with a reason and leave the plant running
+    bad = set_params(ros, "plant", noise__kind="bogus")
+    assert not bad[0].successful and "one of" in bad[0].reason
+    bad = set_params_atomically(ros, "plant", noise__kind="salt_pepper", noise__location=0.01)  # a < sigma
+    assert not bad.successful and "salt_pepper" in bad.reason
+    ok = set_params_atomically(ros, "plant", noise__kind="salt_pepper", noise__location=0.2)
+    assert ok.successful, ok.reason
+    n = len(states)
+    states.wait_for(n + 160, timeout=30)
+    eps = eps_pairs(states.snapshot()[n + 5:], truth.snapshot())
+    values = np.unique(np.round(eps, 9))
+    assert set(values) <= {-0.2, 0.0, 0.2}, "salt-and-pepper noise takes the values 0 and +-a"
+    assert plant.stop() == 0, plant.output()
