@@ -71,7 +71,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
     if args.data_dir:
         overrides["learner"]["data_dir"] = args.data_dir
     if args.schedule:
-        overrides["plant"]["noise_schedule"] = args.schedule
+        overrides["plant"]["noise.schedule"] = args.schedule
     if args.lockstep:
         overrides["plant"]["mode"] = "lockstep"
     for item in args.param or []:

@@ -28,8 +28,8 @@
     #   noise.schedule: ""        # sigma steps "t1:s1,t2:s2" in s, e.g. "60.0:0.04" (scenario noise.schedule);
                                   # "s0,t1:s1" (leading sigma) also sets the initial sigma
     #   noise.alpha: 0.0          # skew_normal shape alpha, Eq. (6-5) (scenario noise.params.alpha)
-    #   noise.dof: 5.0            # student_t degrees of freedom, Eq. (6-7) (scenario noise.params.dof)
-    #   noise.location: 0.1       # salt_pepper location a >= sigma, Eq. (6-9) (scenario noise.params.location)
+    #   noise.dof: 5.0            # student_t degrees of freedom, Eq. (6-7) (scenario noise.params.nu)
+    #   noise.location: 0.1       # salt_pepper location a >= sigma, Eq. (6-9) (scenario noise.params.a)
 
 /**/controller:
   ros__parameters:

@@ -175,8 +175,7 @@ class PilcoSession:
         if self.model is None:
             raise RuntimeError("no model trained yet")
         m = self.model
-        arrays = {"X": np.asarray(m.X), "beta": np.asarray(m.beta), "iK": np.asarray(m.iK),
-                  "log_ell": np.asarray(m.log_ell), "log_sf": np.asarray(m.log_sf), "log_sn": np.asarray(m.log_sn)}
+        arrays = {k: np.asarray(v, dtype=float) for k, v in m._asdict().items() if v is not None}
         meta = {"state_dim": self.layout.state_dim, "angle_idx": list(self.layout.angle_idx),
                 "action_dim": self.scenario.control_dim, "sigma_pi": self.sigma_pi}
         return arrays, meta

@@ -89,8 +89,8 @@ class PlantNode(Node):
             ParamSpec("noise.schedule_clock", "sim", "schedule times count from plant start (sim) or from the "
                       "last reset (reset), in simulated seconds", choices=("sim", "reset")),
             ParamSpec("noise.alpha", float(np_.get("alpha", 0.0)), "skew_normal shape alpha (Eq. 6-5)", -1e3, 1e3),
-            ParamSpec("noise.dof", float(np_.get("dof", 5.0)), "student_t degrees of freedom (Eq. 6-7)", 1e-3, 1e9),
-            ParamSpec("noise.location", float(np_.get("location", 0.1)), "salt_pepper location a >= sigma "
+            ParamSpec("noise.dof", float(np_.get("nu", 5.0)), "student_t degrees of freedom (Eq. 6-7)", 1e-3, 1e9),
+            ParamSpec("noise.location", float(np_.get("a", 0.1)), "salt_pepper location a >= sigma "
                       "(Eq. 6-9)", 1e-9, 1e6),
             ParamSpec("publish_ground_truth", True, "also publish the true state on ground_truth"),
         ]
