@@ -31,17 +31,13 @@ def _best_of(fn: Callable[[], Any], repeat: int) -> float:
 
 def _cartpole_data(n: int, rng: np.random.Generator):
     """n transitions of the cart-pole under random actions (trials of H = 40 from x0 ~ N(0, 0.1^2 I))."""
+    from ros2_pilco.core.offline import SimulatedSystem, collect_random
     from ros2_pilco.core.pilco import PilcoSession
-    from ros2_pilco.core.offline import SimulatedSystem
 
     scn = load_scenario("cartpole").with_overrides({"controller.type": "rbf"})
     session = PilcoSession(scn, rng=rng)
-    system = SimulatedSystem(scn, rng)
-    while session.dataset.n < n:
-        traj = system.run(lambda y, t: session.random_action())
-        session.add_trial(traj["observations"], traj["actions"], "random")
-    X, Y = session.dataset.training_data(session.layout.angle_idx)
-    return scn, session, X[:n], Y[:n]
+    X, Y = collect_random(session, SimulatedSystem(scn, rng), n)
+    return scn, session, X, Y
 
 
 def bench_rollout(n: int, repeat: int) -> None:

@@ -74,6 +74,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
         overrides["plant"]["noise.schedule"] = args.schedule
     if args.lockstep:
         overrides["plant"]["mode"] = "lockstep"
+        overrides["plant"]["lockstep_max_rate"] = repr(float(args.lockstep_rate))
     for item in args.param or []:
         node, _, kv = item.partition(":")
         key, _, value = kv.partition("=")
@@ -146,6 +147,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--data-dir", default=None, help="learner data directory (journal, trials, model, policy)")
     sp.add_argument("--schedule", default=None, help="plant noise schedule, e.g. '0.01,60:0.04' (sigma 0.04 from t=60 s)")
     sp.add_argument("--lockstep", action="store_true", help="plant steps as soon as each command arrives")
+    sp.add_argument("--lockstep-rate", type=float, default=50.0,
+                    help="with --lockstep: at most this many plant steps per wall second (0: unlimited)")
     sp.add_argument("--param", action="append", metavar="NODE:KEY=VALUE", help="any node parameter (repeatable)")
     sp.set_defaults(func=cmd_launch)
 

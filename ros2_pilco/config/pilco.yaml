@@ -18,6 +18,8 @@
     mode: realtime                # realtime: one step every dt / real_time_factor s (zero-order hold);
                                   # lockstep: integrate as soon as the command for the current sample arrives
     real_time_factor: 1.0         # simulated seconds per wall second in realtime mode [0.01, 100]
+    lockstep_max_rate: 0.0        # lockstep: at most this many steps per wall s (0.0: unlimited); e.g. 50.0
+                                  # keeps the free-running plant from starving the learner between trials
     command_timeout: 0.5          # s without a command -> zero force (watchdog, logged); 0 disables
     noise.schedule_clock: sim     # noise.schedule times count from plant start (sim) or from the last reset (reset)
     publish_ground_truth: true    # also publish the true state on ground_truth (simulation only)

@@ -106,6 +106,15 @@ def initial_trials(session: PilcoSession, system: SimulatedSystem, log_: TrialLo
         log_.record(session, "random", system.run(lambda y, t: session.random_action()))
 
 
+def collect_random(session: PilcoSession, system: SimulatedSystem, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Random-input trials until the dataset holds ``n`` transitions; the first n GP training pairs."""
+    while session.dataset.n < n:
+        traj = system.run(lambda y, t: session.random_action())
+        session.add_trial(traj["observations"], traj["actions"], "random")
+    X, Y = session.dataset.training_data(session.layout.angle_idx)
+    return X[:n], Y[:n]
+
+
 def learning_iterations(session: PilcoSession, system: SimulatedSystem, log_: TrialLog, n_iter: int, *,
                         stop_when_solved: bool = False) -> None:
     """Algorithm 3.1 steps 2-4, ``n_iter`` times."""

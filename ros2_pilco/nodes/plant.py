@@ -75,6 +75,8 @@ class PlantNode(Node):
             ParamSpec("mode", "realtime", "realtime: step every dt/real_time_factor s; lockstep: step when "
                       "the command for the current sample arrives", choices=("realtime", "lockstep")),
             ParamSpec("real_time_factor", 1.0, "simulated seconds per wall second (realtime mode)", 0.01, 100.0),
+            ParamSpec("lockstep_max_rate", 0.0, "lockstep: at most this many steps per wall second, so the "
+                      "free-running plant leaves CPU to the learner between trials (0: unlimited)", 0.0, 1e6),
             ParamSpec("command_timeout", 0.5, "wall seconds without a command before zero force is applied "
                       "(0 disables the watchdog)", 0.0, 3600.0),
             ParamSpec("u_max", float(scn.controller.u_max), "actuator limit: commands are clipped to "
@@ -120,6 +122,8 @@ class PlantNode(Node):
         self.x = np.asarray(scn.initial_state.mu0, dtype=float)
         self.counts = {"samples": 0, "rejected_commands": 0, "clipped_commands": 0, "watchdog_steps": 0}
         self.step_timer = None
+        self.pace_timer = None  # lockstep_max_rate: one-shot timer of a deferred step
+        self.pending: np.ndarray | None = None
         self.watchdog_timer = self.create_timer(0.02, self._watchdog)
         self.create_timer(30.0, self._log_counts)
         self._start_episode()
@@ -240,15 +244,31 @@ class PlantNode(Node):
                 self.get_logger().info("watchdog: commands resumed")
                 self.watchdog_tripped = False
             self.awaiting = False
+            rate = self.params.values["lockstep_max_rate"]
+            wait = self.published_wall + 1.0 / rate - time.monotonic() if rate > 0 else 0.0
+            if wait > 0:  # too early: step when the pacing period is over
+                self.pending = u
+                if self.pace_timer is None:
+                    self.pace_timer = self.create_timer(wait, self._paced_step)
+                return
             self._advance(u)
         else:
             self.hold = u
+
+    def _paced_step(self) -> None:
+        if self.pace_timer is not None:
+            self.destroy_timer(self.pace_timer)
+            self.pace_timer = None
+        u, self.pending = self.pending, None
+        if u is not None:
+            self._advance(u)
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         timeout = self.params.values["command_timeout"]
         answering = timeout <= 0 or time.monotonic() - self.last_cmd_wall < timeout
         if self.params.values["mode"] == "lockstep" and self.awaiting and answering:
             self.stale = 1  # the answer to the last pre-reset sample is still in flight
+        self.pending = None  # a deferred (paced) step belongs to the old episode
         x0 = self._start_episode()
         if self.step_timer is not None:
             self.step_timer.reset()  # a full period before the first step of the new episode

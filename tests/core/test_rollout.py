@@ -20,17 +20,12 @@ from ros2_pilco.core.scenario import load_scenario  # noqa: E402
 
 def _cartpole_model(rng, n=60, noise=1e-3):
     """A GP model trained-free on random cart-pole transitions (fixed sensible hypers)."""
-    from ros2_pilco.core.offline import SimulatedSystem
+    from ros2_pilco.core.offline import SimulatedSystem, collect_random
 
     scn = load_scenario("cartpole").with_overrides({"controller.type": "rbf", "controller.num_basis": 4,
                                                     "horizon": 12})
     session = PilcoSession(scn, rng=rng)
-    system = SimulatedSystem(scn, rng)
-    while session.dataset.n < n:
-        traj = system.run(lambda y, t: session.random_action())
-        session.add_trial(traj["observations"], traj["actions"], "random")
-    X, Y = session.dataset.training_data(session.layout.angle_idx)
-    X, Y = X[:n], Y[:n]
+    X, Y = collect_random(session, SimulatedSystem(scn, rng), n)
     e = Y.shape[1]
     hyp = GPHyper(np.log(np.std(X, 0) + 0.5)[None].repeat(e, 0), np.log(np.std(Y, 0) + 1e-3),
                   np.full(e, np.log(noise)))

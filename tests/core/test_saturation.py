@@ -6,23 +6,14 @@ import numpy as np
 import pytest
 
 from ros2_pilco.core.backend import enable_jax_x64
+from tests.core.mc import assert_cross_cov as _assert_cross_cov
+from tests.core.mc import assert_mean as _assert_mean
 from ros2_pilco.core.saturation import saturate, saturation_moments
 
 N_MC = 200_000
 Z = 5.0  # tolerance in standard errors (seeded, so deterministic)
 
 
-def _assert_mean(samples, mean):
-    se = samples.std(axis=0) / np.sqrt(len(samples))
-    assert np.all(np.abs(samples.mean(axis=0) - mean) <= Z * se + 1e-12)
-
-
-def _assert_cross_cov(a, b, cov):
-    da = a - a.mean(axis=0)
-    db = b - b.mean(axis=0)
-    prod = da[:, :, None] * db[:, None, :]
-    se = prod.std(axis=0) / np.sqrt(len(a))
-    assert np.all(np.abs(prod.mean(axis=0) - cov) <= Z * se + 1e-12)
 
 
 def _cases():

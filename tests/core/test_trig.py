@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 from ros2_pilco.core.backend import enable_jax_x64
+from tests.core.mc import assert_cross_cov as _assert_cross_cov
+from tests.core.mc import assert_mean as _assert_mean
 from ros2_pilco.core.trig import augment, augment_point, trig_moments
 
 N_MC = 200_000
@@ -40,18 +42,6 @@ def _trig_samples(x, idx):
     return np.stack([np.sin(a), np.cos(a)], axis=-1).reshape(len(x), 2 * len(idx))
 
 
-def _assert_mean(samples, mean):
-    se = samples.std(axis=0) / np.sqrt(len(samples))
-    assert np.all(np.abs(samples.mean(axis=0) - mean) <= Z * se + 1e-12)
-
-
-def _assert_cross_cov(a, b, cov):
-    """Sample cov[a, b] ([P, Q]) vs cov, each entry within Z standard errors."""
-    da = a - a.mean(axis=0)
-    db = b - b.mean(axis=0)
-    prod = da[:, :, None] * db[:, None, :]
-    se = prod.std(axis=0) / np.sqrt(len(a))
-    assert np.all(np.abs(prod.mean(axis=0) - cov) <= Z * se + 1e-12)
 
 
 @pytest.mark.parametrize("name,m,s,idx", _cases(), ids=[c[0] for c in _cases()])

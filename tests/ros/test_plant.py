@@ -113,6 +113,12 @@ def test_lockstep_follows_commands_and_integrates_the_dynamics(ros):
         np.testing.assert_allclose(_state(b), expect, rtol=1e-8, atol=1e-9)
         checked += 1
     assert checked >= 180 and sum(not m.effort for m in msgs) >= 3 and stamp0 > 0
+    # paced lockstep: commands still drive every step, but no faster than lockstep_max_rate
+    set_params(ros, "plant", lockstep_max_rate=20.0)
+    n = len(truth)
+    truth.wait_for(n + 30, timeout=30)
+    paced = 20 / (truth.stamps[n + 29] - truth.stamps[n + 9])
+    assert 12 < paced < 21, f"paced lockstep runs at {paced:.1f} samples/s, want at most 20"
     assert plant.stop() == 0, plant.output()
 
 
