@@ -55,6 +55,21 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from ros2_pilco.experiments import gp_scaling
+
+    out = Path(args.out)
+    s = gp_scaling.run(out, quick=args.quick, seeds=tuple(args.seeds or (0,)))
+    for r in s["rows"]:
+        print(f"n={r['n']:5d}: batched {r['batched_reduction_pct']:6.1f} %, "
+              f"multi-process {r['multiprocess_reduction_pct']:6.1f} % faster than one output at a time")
+    print(f"-> {out / 'gp_scaling.json'}, {out / 'gp_scaling.png'}")
+    return 0
+
+
+EXPERIMENTS = ("gp-training-scaling",)
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from ros2_pilco import bench
 
@@ -128,6 +143,16 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--eval-trials", type=int, default=20, help="trials to compare old and new policy")
     sp.add_argument("--out", default="runs/adapt")
     sp.set_defaults(func=cmd_adapt)
+
+    sp = sub.add_parser("experiment", help="regenerate a thesis study (figures + CSV/JSON)",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                        description="Available: " + ", ".join(EXPERIMENTS) + ". Results are cached in --out, "
+                                    "so an interrupted run resumes.")
+    sp.add_argument("name", choices=EXPERIMENTS, help="which study")
+    sp.add_argument("--out", default="runs/experiment", help="output directory")
+    sp.add_argument("--quick", action="store_true", help="reduced version (minutes, for CI)")
+    sp.add_argument("--seeds", type=int, nargs="+", default=None, help="seeds to average over")
+    sp.set_defaults(func=cmd_experiment)
 
     sp = sub.add_parser("bench", help="print speed figures (rollout gradient, GP training, policy evaluation)",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)

@@ -1,0 +1,1 @@
+"""Runnable studies that regenerate the thesis's figures (`ros2-pilco experiment <name>`)."""
