@@ -146,7 +146,7 @@ class PilcoSession:
         restarts = ls.gp_restarts if self.hyper is None else min(1, ls.gp_restarts)
         hyp, info = train_gp(X, Y, rng=self.rng, restarts=restarts, max_iter=ls.gp_train_iters, init=self.hyper)
         post = make_posterior(X, Y, hyp, max_points=ls.max_pseudo_inputs, rng=self.rng,
-                              optimise=X.shape[0] > ls.max_pseudo_inputs)
+                              optimise=ls.pseudo_input_iters > 0, max_iter=max(1, ls.pseudo_input_iters))
         self.hyper, self.model = hyp, post
         seconds = time.perf_counter() - start
         return {"seconds": seconds, "n": int(X.shape[0]), "points": int(post.X.shape[0]),

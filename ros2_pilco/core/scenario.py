@@ -206,12 +206,14 @@ class LearningSettings:
     gp_restarts: int = 2
     policy_iters: int = 100
     max_pseudo_inputs: int = 300
+    pseudo_input_iters: int = 0  # FITC likelihood iterations moving the pseudo-inputs; 0: random subset
 
     def __post_init__(self) -> None:
         for k in ("initial_random_trials", "max_trials", "gp_train_iters", "policy_iters",
                   "max_pseudo_inputs"):
             check(getattr(self, k) >= 1, k, "must be >= 1")
         check(self.gp_restarts >= 0, "gp_restarts", "must be >= 0")
+        check(self.pseudo_input_iters >= 0, "pseudo_input_iters", "must be >= 0")
 
 
 @dataclass(frozen=True)

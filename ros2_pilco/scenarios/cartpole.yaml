@@ -61,6 +61,8 @@ learning:                     # Algorithm 3.1
   gp_restarts: 2              # extra random restarts of the GP hyper-parameters
   policy_iters: 100           # policy-optimisation iterations per learning iteration
   max_pseudo_inputs: 300      # switch to the sparse GP above this many points (section 3-5-3)
+  pseudo_input_iters: 0       # FITC: 0 = pseudo-inputs are a random subset of the data;
+                              # > 0 = that many likelihood iterations moving them (slow)
 
 success:                      # "solved": over the last second of a trial ...
   window: 1.0                 # s

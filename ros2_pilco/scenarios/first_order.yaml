@@ -52,6 +52,7 @@ learning:
   gp_restarts: 1
   policy_iters: 30
   max_pseudo_inputs: 300
+  pseudo_input_iters: 0
 
 success:                      # x within 0.1 of 1 over the last second
   window: 1.0

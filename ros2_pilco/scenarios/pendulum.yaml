@@ -67,6 +67,7 @@ learning:
   gp_restarts: 2
   policy_iters: 100
   max_pseudo_inputs: 300
+  pseudo_input_iters: 0
 
 success:                      # over the last second: within 0.2 rad of upright (mod 2 pi)
   window: 1.0

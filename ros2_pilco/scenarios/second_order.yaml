@@ -49,6 +49,7 @@ learning:
   gp_restarts: 1
   policy_iters: 50
   max_pseudo_inputs: 300
+  pseudo_input_iters: 0
 
 success:                      # over the last second: x within 0.1 of 1, x_dot within 0.2 of 0
   window: 1.0
