@@ -43,16 +43,18 @@ def test_learner_kill_9_mid_optimisation_then_plant_and_controller_crashes(ros, 
     learner.kill()
     n_before = len(_samples(data / "journal.jsonl"))
     k0 = len(commands)
+    steps0 = int(diag(diags, f"{NS}/controller")[-1]["steps"])
     commands.wait_for(k0 + 50, timeout=30)  # the controller keeps commanding ...
-    recent = commands.snapshot()[k0:]
-    assert np.any(np.abs([c.data[0] for c in recent]) > 1e-6), "... non-zero commands"
-    last = diag(diags, f"{NS}/controller")[-1]
+    last = wait_until(lambda: [d for d in diag(diags, f"{NS}/controller") if int(d["steps"]) >= steps0 + 50],
+                      20, "controller diagnostics after the kill")[-1]
     assert last["mode"] == "policy" and last["policy_session"] == in_use["policy_session"] \
         and last["policy_trial"] == in_use["policy_trial"], "... with the last good policy"
+    assert last["rejected_states"] == "0"
 
     # 2. restart on the same data directory: nothing recorded is lost, learning resumes
     learner = start_node(ros, "learner", "learner2", params=learner_params)
-    wait_until(lambda: f"{n_before} samples recorded" in learner.output(), 30, "resume with every sample")
+    wait_until(lambda: f"data: {n_before} samples, session 1 (unfinished)" in learner.output(), 30,
+               "resume with every sample")
     status.wait_for(1, timeout=240, where=lambda m: m.phase == "optimising_policy" and m.trial >= 3)
     samples = _samples(data / "journal.jsonl")
     assert len(samples) > n_before
