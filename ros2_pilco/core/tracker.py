@@ -189,7 +189,8 @@ def _rule_holds(direction: np.ndarray, config: TrackerConfig) -> np.ndarray:
     return (np.sum(sel > 0, axis=-1) >= need) | (np.sum(sel < 0, axis=-1) >= need)
 
 
-def _check_sigma(sigma: Any, dim: int, name: str = "sigma_pi") -> np.ndarray:
+def positive_per_state(sigma: Any, dim: int, name: str = "sigma_pi") -> np.ndarray:
+    """A positive finite scalar (broadcast) or [dim] vector of standard deviations."""
     s = np.asarray(sigma, dtype=float)
     if s.ndim == 0:
         s = np.full(dim, float(s))
@@ -222,7 +223,7 @@ class VarianceTracker:
     def reset(self, sigma_pi: float | Sequence[float] | None = None) -> None:
         """Empty the window (after a relearn), optionally with the new controller's sigma_pi."""
         if sigma_pi is not None:
-            self._sigma_pi = _check_sigma(sigma_pi, self._config.dim)
+            self._sigma_pi = positive_per_state(sigma_pi, self._config.dim)
         self._n = 0
         self._rejected = 0
         self._consec = 0
@@ -318,7 +319,7 @@ def track(residuals: Any, config: TrackerConfig, sigma_pi: float | Sequence[floa
     dim, n_win = config.dim, config.window
     if r.ndim != 2 or r.shape[1] != dim:
         raise ValueError(f"residuals must be [T, {dim}], got shape {r.shape}")
-    s2 = _check_sigma(sigma_pi, dim) ** 2
+    s2 = positive_per_state(sigma_pi, dim) ** 2
     accepted = np.all(np.isfinite(r), axis=1)
     a = r[accepted]
     n_a = a.shape[0]
@@ -373,7 +374,7 @@ def false_trigger_rate(config: TrackerConfig, sigma: float | Sequence[float], n_
     sigma_pi defaults to sigma (the controller matches the constant noise), so every trigger
     is a false one. Overlapping windows make successive samples correlated.
     """
-    s = _check_sigma(sigma, config.dim, "sigma")
+    s = positive_per_state(sigma, config.dim, "sigma")
     if int(n_samples) != n_samples or n_samples <= config.window:
         raise ValueError(f"n_samples must be an integer > window {config.window}")
     res = rng.standard_normal((int(n_samples), config.dim)) * s

@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from ros2_pilco.core.tracker import positive_per_state
+
 
 def _pair(y: Any, yhat: Any) -> tuple[np.ndarray, np.ndarray]:
     """Validate measurements y and predictions yhat: both [T, D] (or [T]), finite, T >= 2."""
@@ -34,12 +36,7 @@ def _pair(y: Any, yhat: Any) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _sigma(sigma: Any, dim: int) -> np.ndarray:
-    s = np.asarray(sigma, dtype=float)
-    if s.ndim == 0:
-        s = np.full(dim, float(s))
-    if s.shape != (dim,) or not np.all(np.isfinite(s)) or np.any(s <= 0):
-        raise ValueError(f"sigma must be a positive finite scalar or [{dim}], got {sigma!r}")
-    return s
+    return positive_per_state(sigma, dim, "sigma")
 
 
 def vaf(y: Any, yhat: Any) -> np.ndarray:

@@ -276,18 +276,24 @@ def policy_msg(policy: Policy, *, session: int, trial: int, stamp_ns: int = 0) -
     return msg
 
 
+def _check_header(msg: PolicyMsg | GPModel, what: str, state_dim: int, action_dim: int,
+                  angle_idx: Sequence[int] | None) -> None:
+    """Format version, D, F, angle indices and sigma_pi shared by Policy and GPModel messages."""
+    if msg.format_version != FORMAT_VERSION:
+        raise ConversionError(f"{what} format version {msg.format_version} (this node reads {FORMAT_VERSION})")
+    if msg.state_dim != state_dim or msg.action_dim != action_dim:
+        raise ConversionError(f"{what} is for D={msg.state_dim}, F={msg.action_dim}; "
+                              f"the plant has D={state_dim}, F={action_dim}")
+    if angle_idx is not None and list(msg.angle_indices) != list(angle_idx):
+        raise ConversionError(f"{what} angle indices {list(msg.angle_indices)} differ from the plant's {list(angle_idx)}")
+    if not (math.isfinite(msg.sigma_pi) and msg.sigma_pi >= 0):
+        raise ConversionError(f"{what} sigma_pi must be finite and >= 0, got {msg.sigma_pi}")
+
+
 def policy_from_msg(msg: PolicyMsg, state_dim: int, action_dim: int,
                     angle_idx: Sequence[int] | None = None) -> PolicyInfo:
     """ros2_pilco_msgs/Policy -> core Policy, checked against the plant's D, F and angles."""
-    if msg.format_version != FORMAT_VERSION:
-        raise ConversionError(f"policy format version {msg.format_version} (this node reads {FORMAT_VERSION})")
-    if msg.state_dim != state_dim or msg.action_dim != action_dim:
-        raise ConversionError(f"policy is for D={msg.state_dim}, F={msg.action_dim}; "
-                              f"the plant has D={state_dim}, F={action_dim}")
-    if angle_idx is not None and list(msg.angle_indices) != list(angle_idx):
-        raise ConversionError(f"policy angle indices {list(msg.angle_indices)} differ from the plant's {list(angle_idx)}")
-    if not (math.isfinite(msg.sigma_pi) and msg.sigma_pi >= 0):
-        raise ConversionError(f"policy sigma_pi must be finite and >= 0, got {msg.sigma_pi}")
+    _check_header(msg, "policy", state_dim, action_dim, angle_idx)
     arrays = arrays_from_named(msg.arrays, "policy")
     meta = {"controller_type": msg.controller_type, "state_dim": int(msg.state_dim),
             "angle_idx": list(msg.angle_indices), "u_max": list(msg.u_max), "sigma_pi": float(msg.sigma_pi)}
@@ -331,15 +337,7 @@ def model_msg(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any], *, sess
 def model_from_msg(msg: GPModel, state_dim: int, action_dim: int,
                    angle_idx: Sequence[int] | None = None) -> ModelInfo:
     """ros2_pilco_msgs/GPModel -> :class:`ModelInfo`; shapes checked against D, F, angles."""
-    if msg.format_version != FORMAT_VERSION:
-        raise ConversionError(f"model format version {msg.format_version} (this node reads {FORMAT_VERSION})")
-    if msg.state_dim != state_dim or msg.action_dim != action_dim:
-        raise ConversionError(f"model is for D={msg.state_dim}, F={msg.action_dim}; "
-                              f"the plant has D={state_dim}, F={action_dim}")
-    if angle_idx is not None and list(msg.angle_indices) != list(angle_idx):
-        raise ConversionError(f"model angle indices {list(msg.angle_indices)} differ from the plant's {list(angle_idx)}")
-    if not (math.isfinite(msg.sigma_pi) and msg.sigma_pi >= 0):
-        raise ConversionError(f"model sigma_pi must be finite and >= 0, got {msg.sigma_pi}")
+    _check_header(msg, "model", state_dim, action_dim, angle_idx)
     a = arrays_from_named(msg.arrays, "model")
     missing = [k for k in MODEL_ARRAYS if k not in a]
     if missing:
