@@ -153,7 +153,7 @@ class PilcoSession:
                 "nlml": [float(v) for v in np.atleast_1d(info.get("nlml", []))],
                 "noise_std": [float(v) for v in np.exp(np.asarray(hyp.log_sn))]}
 
-    def optimise_policy(self, progress=None) -> dict[str, Any]:
+    def optimise_policy(self, progress=None, should_stop=None) -> dict[str, Any]:
         """Step 3: minimise the predicted expected return; keep the old policy on failure."""
         from ros2_pilco.core.policy_search import PolicySearchError, optimise_policy
 
@@ -162,7 +162,8 @@ class PilcoSession:
         scn = self.scenario
         try:
             res = optimise_policy(self.policy.params, self.model, scn.initial_state.mu0, scn.initial_state.sigma0,
-                                  self.spec, max_iter=scn.learning.policy_iters, progress=progress)
+                                  self.spec, max_iter=scn.learning.policy_iters, progress=progress,
+                                  should_stop=should_stop)
         except PolicySearchError as exc:
             log.error("policy search failed, keeping the previous policy: %s", exc)
             return {"seconds": 0.0, "predicted_cost": float("nan"), "ok": False, "message": str(exc)}

@@ -52,8 +52,13 @@ def value_and_grad_fn(like: controllers.ControllerParams, spec: RolloutSpec) -> 
 
 def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m0: np.ndarray,
                     s0: np.ndarray, spec: RolloutSpec, *, max_iter: int = 150,
-                    progress: Callable[[str], None] | None = None) -> PolicySearchResult:
-    """Minimise J(ψ) from ``policy0``; returns the best finite policy found."""
+                    progress: Callable[[str], None] | None = None,
+                    should_stop: Callable[[], None] | None = None) -> PolicySearchResult:
+    """Minimise J(ψ) from ``policy0``; returns the best finite policy found.
+
+    ``should_stop`` is called before every objective evaluation; an exception it
+    raises aborts the search (a node shutting down must not wait for it).
+    """
     import jax.numpy as jnp
 
     from ros2_pilco.core.backend import enable_jax_x64
@@ -67,6 +72,8 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
     count = {"n": 0}
 
     def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
+        if should_stop is not None:
+            should_stop()
         count["n"] += 1
         f, g = fg(jnp.asarray(x), jmodel, jm0, js0)
         f, g = float(f), np.asarray(g, dtype=float)

@@ -448,7 +448,7 @@ class LearnerNode(Node):
             self._check_stop()
             self.message = text
 
-        res = sess.optimise_policy(progress=progress)
+        res = sess.optimise_policy(progress=progress, should_stop=self._check_stop)
         self.policy_s = float(res["seconds"])
         self._save_policy(sess.policy, session, f"after{n:03d}", n, predicted_cost=res.get("predicted_cost"))
         self.policy = sess.policy
@@ -635,9 +635,16 @@ class LearnerNode(Node):
         """Stop the worker and flush the journal (called by run_node on shutdown)."""
         self.stop.set()
         if self.worker is not None:
-            self.worker.join(timeout=3.0)
+            # the policy search stops at its next evaluation; JIT compilation and GP
+            # training cannot be interrupted, so allow them to finish
+            self.worker.join(timeout=30.0)
         with self.jlock:
             self._flush()
+        if self.worker is not None and self.worker.is_alive():
+            # Exiting the interpreter under a thread that is inside XLA aborts the process;
+            # everything recorded is already on disk, so leave at once with a clean code.
+            self.get_logger().warning("learning worker still busy after 30 s; exiting without waiting")
+            os._exit(0)
 
 
 def main(args: list[str] | None = None) -> int:

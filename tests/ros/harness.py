@@ -85,7 +85,7 @@ class NodeProcess:
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
 
-    def stop(self, sig: int = signal.SIGINT, timeout: float = 15.0) -> int:
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 40.0) -> int:
         """Send ``sig`` (default SIGINT, as Ctrl-C) and wait; return the exit code."""
         assert self.proc is not None
         if self.proc.poll() is None:

@@ -3,6 +3,8 @@ controller crashes; the rest of the system survives and learning resumes without
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Float64MultiArray
@@ -58,7 +60,14 @@ def test_learner_kill_9_mid_optimisation_then_plant_and_controller_crashes(ros, 
     status.wait_for(1, timeout=240, where=lambda m: m.phase == "optimising_policy" and m.trial >= 3)
     samples = _samples(data / "journal.jsonl")
     assert len(samples) > n_before
-    assert [r["stamp_ns"] for r in samples[:n_before]] == [r["stamp_ns"] for r in _samples(data / "journal.jsonl")[:n_before]]
+    # Ctrl-C in the middle of the policy search: the learner stops promptly and cleanly
+    t0 = time.monotonic()
+    assert learner.stop() == 0, learner.output()[-2000:]
+    assert time.monotonic() - t0 < 30
+    n_mid = len(_samples(data / "journal.jsonl"))
+    learner = start_node(ros, "learner", "learner3", params=learner_params)
+    wait_until(lambda: f"data: {n_mid} samples, session 1 (unfinished)" in learner.output(), 30,
+               "resume after Ctrl-C with every sample")
 
     # 3. the plant crashes and is restarted; controller and learner survive and learning goes on
     plant.kill()
