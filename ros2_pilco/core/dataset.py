@@ -14,6 +14,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ros2_pilco.core.features import StateLayout
+
 
 class Transitions(NamedTuple):
     """``n`` recorded transitions; row ``i`` is ``y_prev[i] --u[i]--> y_next[i]``."""
@@ -48,9 +50,7 @@ def gp_inputs(states: np.ndarray, actions: np.ndarray, angle_idx: Sequence[int] 
     if x.ndim != 2 or u.ndim != 2 or x.shape[0] != u.shape[0]:
         raise ValueError(f"states [n, D] and actions [n, F] must share n; got {x.shape}, {u.shape}")
     idx = _check_angle_idx(angle_idx, x.shape[1])
-    keep = [i for i in range(x.shape[1]) if i not in idx]
-    trig = [np.stack([np.sin(x[:, i]), np.cos(x[:, i])], axis=1) for i in idx]
-    return np.concatenate([x[:, keep], *trig, u], axis=1)
+    return StateLayout(x.shape[1], idx).gp_inputs(x, u)  # the one definition of the layout
 
 
 class Dataset:
