@@ -50,11 +50,12 @@ def test_chi2_tracks_known_noise_and_a_sigma_step_triggers_retrain(ros, tmp_path
                                              "noise.std": SIGMA})
 
     # phase 1: sigma = sigma_pi, chi2 ~ N - 1 per state and sigma_hat ~ sigma (Eqs. 7-4, 7-5)
-    ready = status.wait_for(400, timeout=60, where=lambda m: m.ready)
+    ready = status.wait_for(1500, timeout=120, where=lambda m: m.ready)
     chi2 = np.array([m.chi2 for m in ready])
     lo, hi = chi2_bounds(N - 1, 0.99)
     assert ready[0].chi2_lower == lo and ready[0].chi2_upper == hi
-    # 400 overlapping windows ~ 13 independent ones per state; sd of chi2_29 is 7.6
+    # 1500 overlapping windows ~ 50 independent ones per state; sd of chi2_29 is 7.6, inflated
+    # ~1.5x because successive normalised residuals are correlated: the bounds are ~3.5 SE
     assert np.all(np.abs(chi2.mean(axis=0) / (N - 1) - 1) < 0.25), chi2.mean(axis=0)
     sigma_hat = np.array([m.sigma_hat for m in ready])
     assert abs(np.sqrt(np.mean(sigma_hat**2)) / SIGMA - 1) < 0.1, np.mean(sigma_hat)
@@ -76,7 +77,7 @@ def test_chi2_tracks_known_noise_and_a_sigma_step_triggers_retrain(ros, tmp_path
     wait_until(lambda: "retrain answer: accepted=True session=2" in monitor.output(), 10, "answer logged")
     # cooldown: the rule keeps firing but no second call; the tracked sigma follows the new noise
     n = len(status)
-    post = status.wait_for(n + 300, timeout=30)[n:]
+    post = status.wait_for(n + 1500, timeout=120)[n:]
     assert len(calls) == 1 and all(m.triggered for m in post[-50:])
     assert abs(np.sqrt(np.mean([m.sigma_hat**2 for m in post])) / (4 * SIGMA) - 1) < 0.1
     d = wait_until(lambda: [v for v in diag(diags, f"{NS}/monitor") if int(v["triggers"]) > 0], 10,
