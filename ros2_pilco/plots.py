@@ -11,6 +11,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 
+def save(fig, path: Path) -> Path:
+    """Lay out, write (PNG, 120 dpi) and close a figure."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def learning_curve(trials: Sequence[dict[str, Any]], path: Path, title: str = "") -> Path:
     """Total cost per trial as bars (random trials grey, solved trials green), like Fig. 4-2 (top)."""
     fig, ax = plt.subplots(figsize=(7, 3.6))
@@ -26,10 +34,7 @@ def learning_curve(trials: Sequence[dict[str, Any]], path: Path, title: str = ""
     ax.set_ylabel("total cost")
     ax.set_title(title or "PILCO learning curve (grey: random, green: solved)")
     ax.set_xticks(idx)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
 def trajectory(times, states, actions, state_names: Sequence[str], path: Path, title: str = "") -> Path:
@@ -43,10 +48,7 @@ def trajectory(times, states, actions, state_names: Sequence[str], path: Path, t
     a2.set_ylabel("u")
     a2.set_xlabel("time [s]")
     a1.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
 def adaptation(summary: dict[str, Any], out: Path) -> list[Path]:
@@ -79,10 +81,7 @@ def adaptation(summary: dict[str, Any], out: Path) -> list[Path]:
     ax.set_xlabel("operation time [s]")
     ax.set_ylabel("standard deviation")
     ax.legend(frameon=False, fontsize=8)
-    fig.tight_layout()
-    paths.append(out / "sigma_tracking.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(save(fig, out / "sigma_tracking.png"))
 
     fig, ax = plt.subplots(figsize=(7, 3.4))
     chi = np.array([[np.nan] * len(next(c for c in s["chi2"] if c is not None)) if c is None else c for c in s["chi2"]])
@@ -95,10 +94,7 @@ def adaptation(summary: dict[str, Any], out: Path) -> list[Path]:
     ax.set_yscale("log")
     ax.set_xlabel("operation time [s]")
     ax.legend(frameon=False, fontsize=7, ncol=3)
-    fig.tight_layout()
-    paths.append(out / "chi2.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(save(fig, out / "chi2.png"))
 
     fig, ax = plt.subplots(figsize=(7, 3.4))
     op = [r for r in summary["trials"] if "operate_time" in r]
@@ -107,8 +103,5 @@ def adaptation(summary: dict[str, Any], out: Path) -> list[Path]:
     ax.set_xlabel("operation time [s]")
     ax.set_ylabel("total cost per trial")
     ax.legend(frameon=False, fontsize=8)
-    fig.tight_layout()
-    paths.append(out / "cost_over_time.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(save(fig, out / "cost_over_time.png"))
     return paths

@@ -109,7 +109,7 @@ def run(out: Path, *, quick: bool = False, seeds: tuple[int, ...] = (0,), worker
 
 
 def _plot(summary: dict, out: Path) -> None:
-    from ros2_pilco.plots import plt
+    from ros2_pilco.plots import plt, save
 
     rows = summary["rows"]
     n = np.array([r["n"] for r in rows])
@@ -130,6 +130,4 @@ def _plot(summary: dict, out: Path) -> None:
     a2.set_ylabel("time reduction vs one at a time [%]")
     a2.legend(frameon=False, fontsize=8)
     fig.suptitle(f"GP training, E = {summary['E']}, {summary['max_iter']} iterations (cf. Figs. 5-1/5-2)")
-    fig.tight_layout()
-    fig.savefig(out / "gp_scaling.png", dpi=120)
-    plt.close(fig)
+    save(fig, out / "gp_scaling.png")
