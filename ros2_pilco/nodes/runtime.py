@@ -28,6 +28,11 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *, 
             rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # A signal can shut the context down while a multi-threaded executor is building
+        # its next wait set; rclpy then raises RCLError instead of ExternalShutdownException.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             close = getattr(node, "close", None)
