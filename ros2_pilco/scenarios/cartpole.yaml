@@ -38,9 +38,11 @@ cost:                         # saturating cost on the pole-tip distance, Eqs. (
 controller:
   # GP controller (section 4-1): chosen in section 4-4 for the rest of the thesis, and its
   # sigma_eps,pi is the reference variance of the A-PILCO chi^2 test (Eq. 7-4).
-  # Set `type: rbf` for the RBF network with the same 10 Gaussian basis functions.
+  # 100 basis functions as in the PILCO toolbox's cart-pole set-up. With the thesis's ten
+  # (section 4-3, 2.5 s trials) the 4 s swing-up stalled at trial costs ~27-35 in our runs,
+  # with either controller type; `ros2-pilco experiment controller-choice` reruns that study.
   type: gp
-  num_basis: 10               # ten basis functions (section 4-3)
+  num_basis: 100
   u_max: 10.0                 # |u| <= 10 N via the saturation (section 3-3-2)
   noise_std: 0.01             # sigma_eps,pi = sigma_eps (section 4-1)
   init_weight_std: 0.1        # w, y_pi ~ N(0, 0.1^2), Eq. (4-1)
@@ -59,7 +61,7 @@ learning:                     # Algorithm 3.1
   stop_when_solved: false     # keep learning after the success criterion first holds
   gp_train_iters: 300         # evidence-maximisation iterations per GP restart
   gp_restarts: 2              # extra random restarts of the GP hyper-parameters
-  policy_iters: 100           # policy-optimisation iterations per learning iteration
+  policy_iters: 150           # policy-optimisation iterations per learning iteration (toolbox: 150)
   max_pseudo_inputs: 300      # switch to the sparse GP above this many points (section 3-5-3)
   pseudo_input_iters: 0       # FITC: 0 = pseudo-inputs are a random subset of the data;
                               # > 0 = that many likelihood iterations moving them (slow)

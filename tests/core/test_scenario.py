@@ -56,7 +56,7 @@ def test_cartpole_settings_match_the_thesis() -> None:
     np.testing.assert_array_equal(s.initial_state.mu0, np.zeros(4))
     np.testing.assert_allclose(s.initial_state.sigma0, 0.1**2 * np.eye(4), rtol=1e-15)
     assert (s.cost.type, s.cost.width, s.cost.pole_length) == ("cartpole", 0.25, 0.5)
-    assert (s.controller.num_basis, s.controller.u_max, s.controller.noise_std) == (10, 10.0, 0.01)
+    assert (s.controller.num_basis, s.controller.u_max, s.controller.noise_std) == (100, 10.0, 0.01)
     assert (s.controller.lengthscale_original, s.controller.lengthscale_augmented) == (1.0, 0.7)
     assert (s.noise.kind, s.noise.std) == ("gaussian", 0.01)
     assert (s.learning.initial_random_trials, s.learning.max_trials) == (1, 15)
