@@ -29,18 +29,22 @@ def _best_of(fn: Callable[[], Any], repeat: int) -> float:
     return min(times)
 
 
-def _cartpole_data(n: int, rng: np.random.Generator):
-    """n transitions of the cart-pole under random actions (trials of H = 40 from x0 ~ N(0, 0.1^2 I))."""
+def _cartpole_data(n: int, rng: np.random.Generator, controller: str = "rbf", basis: int = 10):
+    """n transitions of the cart-pole under random actions (trials of H = 40 from x0 ~ N(0, 0.1^2 I)).
+
+    The session's policy is a fresh ``controller`` with ``basis`` basis functions (the issue's
+    reference set-up is RBF-10; the cart-pole scenario's default is GP-100).
+    """
     from ros2_pilco.core.offline import SimulatedSystem, collect_random
     from ros2_pilco.core.pilco import PilcoSession
 
-    scn = load_scenario("cartpole").with_overrides({"controller.type": "rbf"})
+    scn = load_scenario("cartpole").with_overrides({"controller.type": controller, "controller.num_basis": basis})
     session = PilcoSession(scn, rng=rng)
     X, Y = collect_random(session, SimulatedSystem(scn, rng), n)
     return scn, session, X, Y
 
 
-def bench_rollout(n: int, repeat: int) -> None:
+def bench_rollout(n: int, repeat: int, controller: str = "rbf", basis: int = 10) -> None:
     import jax.numpy as jnp
 
     from ros2_pilco.core import controllers
@@ -48,7 +52,7 @@ def bench_rollout(n: int, repeat: int) -> None:
     from ros2_pilco.core.policy_search import value_and_grad_fn
 
     rng = np.random.default_rng(0)
-    scn, session, X, Y = _cartpole_data(n, rng)
+    scn, session, X, Y = _cartpole_data(n, rng, controller, basis)
     e, d = Y.shape[1], X.shape[1]
     hyp = GPHyper(np.log(np.std(X, 0))[None].repeat(e, 0), np.log(np.std(Y, 0)), np.log(np.std(Y, 0) / 10))
     post = posterior(X, Y, hyp)
@@ -60,10 +64,11 @@ def bench_rollout(n: int, repeat: int) -> None:
     fg(*args)[1].block_until_ready()
     compile_s = time.perf_counter() - t0
     best = _best_of(lambda: fg(*args)[1].block_until_ready(), repeat)
-    _emit({"bench": "rollout_value_grad", "n": n, "horizon": scn.horizon, "basis": len(pol.centres),
-           "seconds": best, "compile_seconds": compile_s, "target_seconds": 0.3 if n == 300 else None},
-          f"rollout value+grad  n={n:4d} H={scn.horizon} RBF-{len(pol.centres)}: {best:.3f} s "
-          f"(compile {compile_s:.1f} s){'  target <= 0.3 s' if n == 300 else ''}")
+    reference = n == 300 and (controller, basis) == ("rbf", 10)
+    _emit({"bench": "rollout_value_grad", "n": n, "horizon": scn.horizon, "controller": controller, "basis": basis,
+           "seconds": best, "compile_seconds": compile_s, "target_seconds": 0.3 if reference else None},
+          f"rollout value+grad  n={n:4d} H={scn.horizon} {controller.upper()}-{basis}: {best:.3f} s "
+          f"(compile {compile_s:.1f} s){'  target <= 0.3 s' if reference else ''}")
 
 
 def bench_gp_training(n: int, repeat: int, max_iter: int) -> None:
@@ -87,13 +92,14 @@ def bench_policy_action(repeat: int) -> None:
     from ros2_pilco.core.pilco import PilcoSession
 
     scn = load_scenario("cartpole")
-    for kind in ("rbf", "gp"):
-        session = PilcoSession(scn.with_overrides({"controller.type": kind}), rng=np.random.default_rng(0))
+    for kind, basis in (("rbf", 10), ("gp", 10), ("gp", 100)):
+        over = {"controller.type": kind, "controller.num_basis": basis}
+        session = PilcoSession(scn.with_overrides(over), rng=np.random.default_rng(0))
         y = np.array([0.1, 0.0, 0.2, 3.0])
         k = 2000
         best = _best_of(lambda: [session.policy.action(y) for _ in range(k)], repeat) / k
-        _emit({"bench": "policy_action", "controller": kind, "seconds": best},
-              f"policy evaluation per action ({kind}, numpy): {best * 1e6:.1f} us")
+        _emit({"bench": "policy_action", "controller": kind, "basis": basis, "seconds": best},
+              f"policy evaluation per action ({kind.upper()}-{basis}, numpy): {best * 1e6:.1f} us")
 
 
 def run(quick: bool = False) -> int:
@@ -104,6 +110,7 @@ def run(quick: bool = False) -> int:
     bench_policy_action(repeat)
     for n in (100, 300):
         bench_rollout(n, repeat)
+    bench_rollout(300, repeat, "gp", 100)  # the cart-pole scenario's default controller
     for n in ((300,) if quick else (300, 1000)):
         bench_gp_training(n, 1 if quick else 2, max_iter=50 if quick else 100)
     return 0
