@@ -15,7 +15,8 @@ initial trials (``warm_start`` with the current policy, then ``random``) -> repe
 model, optimise policy (``core.pilco.PilcoSession``), publish ``model`` and ``policy``
 (transient local), policy trial} until a trial is solved (scenario criterion on the
 observed states) or ``max_trials`` policy trials are done; then the controller stays in
-policy mode and the learner keeps recording. A trial = set the controller's ``mode``
+policy mode with the session's last solved policy (else its lowest-cost one) and the learner
+keeps recording. A trial = set the controller's ``mode``
 (SetParameters), reset the plant (``plant/reset``), collect H steps from the stream.
 ``~/retrain`` (ros2_pilco_msgs/Retrain) starts a new session; while one runs it answers
 ``accepted=False`` with a busy message. Progress goes to ``~/status`` and one log line per
@@ -409,17 +410,29 @@ class LearnerNode(Node):
         n_done = sum(k in ("warm_start", "random") for k in kinds)
         for kind in plan[n_done:]:
             self._trial(session, sess, kind, start_policy if kind == "warm_start" else None)
+        # The policy handed over to operation: the last one whose trial was solved, else the one
+        # with the lowest measured trial cost (policy trials run by this process).
+        handover: tuple[bool, float, int, Policy] | None = None
         while sum(k == "policy" for k in self._kinds(sess)) < int(v["max_trials"]):
             self._learn(session, sess)
+            tid = self.trial
             solved = self._trial(session, sess, "policy", sess.policy)
+            if handover is None or solved or (not handover[0] and self.costs[-1] < handover[1]):
+                handover = (solved, self.costs[-1], tid, sess.policy)
             if solved and v["stop_when_solved"]:
                 break
         reason = "solved" if self.solved else "out of trials"
-        self._save_policy(sess.policy, session, "final", sess.dataset.num_trials)
+        final = sess.policy
+        if handover is not None and handover[3] is not sess.policy:
+            final = handover[3]
+            self.get_logger().info(f"session {session}: operating with the policy of trial {handover[2]} "
+                                   f"({'solved' if handover[0] else 'lowest cost'}, {handover[1]:.3f}), "
+                                   "not the last one")
+        self._save_policy(final, session, "final", sess.dataset.num_trials)
         self._event({"type": "session_end", "session": session, "solved": self.solved, "reason": reason})
         self.get_logger().info(f"session {session} ended ({reason}) after {self.trial} trials, "
                                f"costs {[round(c, 2) for c in self.costs]}")
-        self.policy = sess.policy
+        self.policy = final
         self._operate()
 
     @staticmethod
