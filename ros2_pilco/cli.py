@@ -56,18 +56,44 @@ def cmd_adapt(args: argparse.Namespace) -> int:
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
-    from ros2_pilco.experiments import gp_scaling
-
     out = Path(args.out)
-    s = gp_scaling.run(out, quick=args.quick, seeds=tuple(args.seeds or (0,)))
-    for r in s["rows"]:
-        print(f"n={r['n']:5d}: batched {r['batched_reduction_pct']:6.1f} %, "
-              f"multi-process {r['multiprocess_reduction_pct']:6.1f} % faster than one output at a time")
-    print(f"-> {out / 'gp_scaling.json'}, {out / 'gp_scaling.png'}")
+    if args.name == "gp-training-scaling":
+        from ros2_pilco.experiments import gp_scaling
+
+        s = gp_scaling.run(out, quick=args.quick, seeds=tuple(args.seeds or (0,)))
+        for r in s["rows"]:
+            print(f"n={r['n']:5d}: batched {r['batched_reduction_pct']:6.1f} %, "
+                  f"multi-process {r['multiprocess_reduction_pct']:6.1f} % faster than one output at a time")
+        print(f"-> {out / 'gp_scaling.json'}, {out / 'gp_scaling.png'}")
+        return 0
+    import importlib
+
+    bad = [kv for kv in (args.set or []) if "=" not in kv]
+    if bad:
+        raise ValueError(f"--set wants KEY=VALUE, got {bad[0]!r}")
+    overrides = dict(kv.split("=", 1) for kv in (args.set or []))
+    module = importlib.import_module(f"ros2_pilco.experiments.{STUDY_MODULES[args.name]}")
+    kwargs = dict(quick=args.quick, seeds=tuple(args.seeds or (0,)), scenario=args.scenario, overrides=overrides,
+                  eval_trials=args.eval_trials, progress=lambda line: print(line, flush=True))
+    s = module.run(args.name, out, **kwargs) if STUDY_MODULES[args.name] == "noise_study" else module.run(out, **kwargs)
+    c = s["cache"]
+    print(f"{args.name}: {c['computed']} units computed, {c['reused']} reused from the cache, "
+          f"{s['wall_seconds']:.0f} s -> {out / (args.name + '.json')}", flush=True)
     return 0
 
 
-EXPERIMENTS = ("gp-training-scaling",)
+STUDY_MODULES = {"controller-choice": "controller_choice", "noise-variance": "noise_study",
+                 "noise-skewness": "noise_study", "noise-kurtosis": "noise_study", "noise-extremes": "noise_study",
+                 "apilco-vs-pilco": "apilco_vs_pilco"}
+EXPERIMENTS = ("gp-training-scaling", *STUDY_MODULES)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from ros2_pilco.experiments.report import write_report
+
+    md, html = write_report([Path(d) for d in args.dirs], Path(args.out))
+    print(f"report -> {md}, {html}", flush=True)
+    return 0
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -152,7 +178,22 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", default="runs/experiment", help="output directory")
     sp.add_argument("--quick", action="store_true", help="reduced version (minutes, for CI)")
     sp.add_argument("--seeds", type=int, nargs="+", default=None, help="seeds to average over")
+    sp.add_argument("--scenario", default=None,
+                    help="scenario of the learning studies (default: cartpole; second_order with --quick); "
+                         "controller-choice: only the cases of this scenario")
+    sp.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="scenario override applied last to every learning run, e.g. learning.policy_iters=5")
+    sp.add_argument("--eval-trials", type=int, default=None,
+                    help="evaluation trials per noise setting (default: 100; 10 with --quick)")
     sp.set_defaults(func=cmd_experiment)
+
+    sp = sub.add_parser("report", help="assemble experiment results into a Markdown + HTML report",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                        description="Collects every <name>.json and PNG in the given experiment directories, "
+                                    "tabulates our numbers beside the thesis's and lists the settings used.")
+    sp.add_argument("dirs", nargs="+", help="experiment output directories")
+    sp.add_argument("--out", default="report.md", help="Markdown file (the HTML goes beside it)")
+    sp.set_defaults(func=cmd_report)
 
     sp = sub.add_parser("bench", help="print speed figures (rollout gradient, GP training, policy evaluation)",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)

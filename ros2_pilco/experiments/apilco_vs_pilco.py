@@ -1,0 +1,208 @@
+"""`ros2-pilco experiment apilco-vs-pilco` (Section 7-3, Figs. 7-6 and 7-7).
+
+Fig. 7-6: mean total cost over N trials per noise σ ∈ {0.01, ..., 0.1} of
+  * PILCO: the GP controller learned at σ = σ_ε,π = 0.01, kept unchanged;
+  * A-PILCO: at each σ a zero-input variance trial gives σ̂ (Eq. (7-5)), then a new
+    learning session with σ_ε,π = σ̂ starts from the old policy: the relearning step of
+    ``adaptive.run_adaptive`` (fresh data, the old GP hyper-parameters, warm-start trials
+    instead of random input, Section 7-3), except that the warm-start trials run the old
+    controller as learned; ``run_adaptive`` runs them with σ_ε,π already set to σ̂, which
+    for a GP controller is a different function (β of Eq. (3-49) changes).
+Fig. 7-7: learning curves (total cost per trial) at σ = σ_ε,π = 0.04 with 0, 1 or 2 of
+the two initialisation trials run with the old controller (0: random input and a fresh
+policy, no prior knowledge; 1, 2: the old policy also starts the optimisation).
+
+The σ = 0.01 PILCO controller is the one of the noise studies (shared cache in
+``<out>/policies``). Every relearning session and evaluation is one cached unit.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from ros2_pilco.core.adaptive import variance_trial
+from ros2_pilco.core.noise import NoiseSchedule
+from ros2_pilco.core.offline import SimulatedSystem, TrialLog, initial_trials, learning_iterations
+from ros2_pilco.core.pilco import PilcoSession
+from ros2_pilco.core.policy import Policy
+from ros2_pilco.core.scenario import Scenario
+from ros2_pilco.experiments.common import QUICK_LEARNING, Learned, Progress, ResultCache, enable_compile_cache
+from ros2_pilco.experiments.common import evaluate_policy, summary_header, write_csv, write_json
+from ros2_pilco.experiments.noise_study import BASE_SIGMA, EVAL_SEED, learned_controllers, learning_scenario
+
+NAME = "apilco-vs-pilco"
+SIGMAS = tuple(round(0.01 * k, 2) for k in range(1, 11))
+QUICK_SIGMAS = (0.01, 0.03, 0.05, 0.1)  # PILCO evaluations (cheap)
+QUICK_APILCO_SIGMAS = (0.1,)  # A-PILCO relearning (each compiles a new policy search: σ̂ is baked in)
+CURVE_SIGMA = 0.04  # Fig. 7-7: the noise changes from 0.01² to 0.04²
+WARM_STARTS = (0, 1, 2)  # initialisation trials run with the old controller (Fig. 7-7)
+INIT_TRIALS = 2  # "The first two trials are initialization trials" (Fig. 7-7)
+RELEARN_ITERATIONS = 8
+PROCEDURE = 2  # in every cache key: bump when a change alters the results
+QUICK_VARIANCE_TRIAL = 10.0  # s of zero input in quick mode (full: the scenario's 50 s)
+
+
+def _relearn(scn: Scenario, system: SimulatedSystem, session: PilcoSession, old: Policy, warm: int, random: int,
+             iterations: int, progress: Progress) -> list[dict[str, Any]]:
+    """``warm`` trials with the old controller as learned (its own σ_ε,π: with the new σ_ε,π
+    a GP controller is a different function, Eq. (3-49)), ``random`` random trials, then learning."""
+    log_ = TrialLog(progress, None, {"scenario": scn.name, "experiment": NAME})
+    for _ in range(warm):
+        log_.record(session, "warm", system.run(lambda y, t: old.action(y)))
+    initial_trials(session, system, log_, random=random)
+    learning_iterations(session, system, log_, iterations)
+    return log_.records
+
+
+def apilco_point(base: Learned, scn: Scenario, sigma: float, seed: int, *, trials: int, iterations: int,
+                 duration: float, progress: Progress) -> dict[str, Any]:
+    """Variance trial at σ, relearn with σ_ε,π = σ̂ from the old policy, evaluate at σ."""
+    rng = np.random.default_rng([seed, int(round(sigma * 1e4)), 76])
+    system = SimulatedSystem(scn, np.random.default_rng(rng.integers(2**63)), schedule=NoiseSchedule.constant(sigma))
+    vt = variance_trial(base.session(scn, rng), system, duration)
+    tag = f"[{NAME} sigma {sigma:g} seed {seed}]"
+    progress(f"{tag} variance trial: sigma_hat = {vt['sigma_hat']:.4f}; relearning {iterations} iterations")
+    new = PilcoSession(scn, rng=rng, sigma_pi=vt["sigma_hat"], policy=base.policy)
+    new.hyper = base.hyper  # warm start of the GP hyper-parameters, as run_adaptive
+    warm = scn.apilco.warm_start_trials
+    random = max(0, scn.learning.initial_random_trials - warm)
+    records = _relearn(scn, system, new, base.policy, warm, random, iterations, lambda s: progress(f"{tag} {s}"))
+    ev = evaluate_policy(new.policy, scn, sigma, trials, EVAL_SEED + seed)
+    return {"sigma": sigma, "seed": seed, "sigma_hat": vt["sigma_hat"],
+            "sigma_hat_raw_fluctuation": vt["sigma_hat_raw_fluctuation"],
+            "learning_costs": [r["total_cost"] for r in records], "kinds": [r["kind"] for r in records], **ev}
+
+
+def warm_start_curve(base: Learned, scn: Scenario, warm: int, seed: int, *, iterations: int,
+                     progress: Progress) -> dict[str, Any]:
+    """One Fig. 7-7 learning session at σ = σ_ε,π = 0.04 with ``warm`` old-controller trials."""
+    rng = np.random.default_rng([seed, warm, 77])
+    system = SimulatedSystem(scn, np.random.default_rng(rng.integers(2**63)),
+                             schedule=NoiseSchedule.constant(CURVE_SIGMA))
+    if warm > 0:
+        session = PilcoSession(scn, rng=rng, sigma_pi=CURVE_SIGMA, policy=base.policy)
+        session.hyper = base.hyper
+    else:
+        session = PilcoSession(scn, rng=rng, sigma_pi=CURVE_SIGMA)
+    tag = f"[{NAME} fig 7-7 warm {warm} seed {seed}]"
+    records = _relearn(scn, system, session, base.policy, warm, INIT_TRIALS - warm, iterations,
+                       lambda s: progress(f"{tag} {s}"))
+    return {"warm_start": warm, "seed": seed, "costs": [r["total_cost"] for r in records],
+            "kinds": [r["kind"] for r in records], "solved": [bool(r["solved"]) for r in records]}
+
+
+def _pool(units: list[dict[str, Any]]) -> dict[str, float]:
+    c = np.concatenate([u["costs"] for u in units])
+    return {"mean": float(c.mean()), "sem": float(c.std(ddof=1) / np.sqrt(c.size)) if c.size > 1 else 0.0,
+            "solved_fraction": float(np.mean([u["solved_fraction"] for u in units]))}
+
+
+def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario: str | None = None,
+        overrides: dict[str, Any] | None = None, eval_trials: int | None = None,
+        progress: Progress = print, **_: Any) -> dict[str, Any]:
+    """Run (or resume) Figs. 7-6 and 7-7; writes apilco-vs-pilco.{json,csv} and two PNGs."""
+    start = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    enable_compile_cache()
+    trials = int(eval_trials or (10 if quick else 100))
+    sigmas = QUICK_SIGMAS if quick else SIGMAS
+    apilco_sigmas = QUICK_APILCO_SIGMAS if quick else SIGMAS
+    iterations = 1 if quick else RELEARN_ITERATIONS
+    scn = learning_scenario(BASE_SIGMA, quick=quick, scenario=scenario, overrides=overrides)
+    duration = QUICK_VARIANCE_TRIAL if quick else scn.apilco.variance_trial_duration
+    bases = learned_controllers(out, (BASE_SIGMA,), seeds, quick=quick, scenario=scenario, overrides=overrides,
+                                progress=progress)
+    cache = ResultCache(out / f"{NAME}.cache.json")
+    fig6, rows = [], []
+    for sigma in sigmas:
+        pilco, apilco = [], []
+        for seed in seeds:
+            base = bases[(BASE_SIGMA, seed)]
+            key = f"v{PROCEDURE}/{base.tag}/sigma{sigma:g}/n{trials}/s{EVAL_SEED + seed}"
+            pilco.append(cache.get(f"pilco/{key}", lambda: evaluate_policy(base.policy, scn, sigma, trials,
+                                                                            EVAL_SEED + seed)))
+            rows.append(("fig7-6", "pilco", sigma, seed, pilco[-1]["mean"], ""))
+            if sigma in apilco_sigmas:
+                apilco.append(cache.get(f"apilco/{key}/it{iterations}/vt{duration:g}", lambda: apilco_point(
+                    base, scn, sigma, seed, trials=trials, iterations=iterations, duration=duration,
+                    progress=progress)))
+                rows.append(("fig7-6", "apilco", sigma, seed, apilco[-1]["mean"],
+                             f"sigma_hat={apilco[-1]['sigma_hat']:.5f}"))
+        p = _pool(pilco)
+        point: dict[str, Any] = {"sigma": sigma, "pilco": p, "apilco": None}
+        line = f"[{NAME}] sigma {sigma:g}: PILCO {p['mean']:.3f} ± {p['sem']:.3f}"
+        if apilco:
+            a = _pool(apilco)
+            point.update(apilco=a, sigma_hat=float(np.mean([u["sigma_hat"] for u in apilco])),
+                         sigma_hat_per_seed=[u["sigma_hat"] for u in apilco],
+                         relearn_costs={str(u["seed"]): u["learning_costs"] for u in apilco})
+            line += f", A-PILCO {a['mean']:.3f} ± {a['sem']:.3f} (sigma_hat {point['sigma_hat']:.4f})"
+        fig6.append(point)
+        progress(line)
+    fig7 = []
+    for warm in WARM_STARTS:
+        curves = []
+        for seed in seeds:
+            base = bases[(BASE_SIGMA, seed)]
+            key = f"v{PROCEDURE}/curve/{base.tag}/warm{warm}/it{iterations}"
+            curves.append(cache.get(key, lambda: warm_start_curve(base, scn, warm, seed, iterations=iterations,
+                                                                  progress=progress)))
+            rows += [("fig7-7", f"warm{warm}", i, seed, c, k) for i, (c, k) in
+                     enumerate(zip(curves[-1]["costs"], curves[-1]["kinds"]))]
+        mean_curve = np.mean([c["costs"] for c in curves], axis=0)
+        fig7.append({"warm_start": warm, "kinds": curves[0]["kinds"], "mean_curve": mean_curve.tolist(),
+                     "costs_per_seed": {str(c["seed"]): c["costs"] for c in curves},
+                     "best_policy_cost": float(min(v for v, k in zip(mean_curve, curves[0]["kinds"])
+                                                   if k == "policy"))})
+        progress(f"[{NAME}] fig 7-7, {warm} warm-start trial(s): total cost per trial "
+                 + " ".join(f"{v:.2f}" for v in mean_curve))
+    changed = [r for r in fig6 if r["sigma"] > BASE_SIGMA and r["apilco"] is not None]
+    summary = summary_header(NAME, quick, seeds, scn, cache, start, {
+        "sigmas": list(sigmas), "apilco_sigmas": list(apilco_sigmas), "base_sigma_pi": BASE_SIGMA,
+        "eval_trials": trials, "relearn_iterations": iterations,
+        "variance_trial_seconds": duration, "warm_start_trials_fig7_6": scn.apilco.warm_start_trials,
+        "curve_sigma": CURVE_SIGMA, "warm_starts": list(WARM_STARTS), "init_trials_fig7_7": INIT_TRIALS,
+        "learning_iterations_base": scn.learning.max_trials, "overrides": dict(overrides or {}),
+        "quick_learning": QUICK_LEARNING if quick else None})
+    summary.update(
+        policies_learned=sum(b.fresh for b in bases.values()), base_tags=[b.tag for b in bases.values()],
+        fig7_6=fig6, fig7_7=fig7,
+        apilco_better_fraction=float(np.mean([r["apilco"]["mean"] < r["pilco"]["mean"] for r in changed]))
+        if changed else None,
+        mean_cost_ratio_pilco_over_apilco=float(np.mean([r["pilco"]["mean"] / r["apilco"]["mean"] for r in changed]))
+        if changed else None)
+    write_json(out / f"{NAME}.json", summary)
+    write_csv(out / f"{NAME}.csv", ("figure", "series", "x", "seed", "total_cost", "note"), rows)
+    _plot(summary, out)
+    return summary
+
+
+def _plot(summary: dict[str, Any], out: Path) -> None:
+    from ros2_pilco.plots import plt, save
+
+    f6 = summary["fig7_6"]
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    for key, style, label in (("pilco", "b-o", f"PILCO (σ_ε,π = {BASE_SIGMA:g})"),
+                              ("apilco", "r:s", "A-PILCO (σ_ε,π = σ̂)")):
+        rs = [r for r in f6 if r[key] is not None]
+        ax.errorbar([r["sigma"] for r in rs], [r[key]["mean"] for r in rs], yerr=[r[key]["sem"] for r in rs],
+                    fmt=style, ms=4, capsize=2, label=label)
+    ax.set_xlabel("measurement-noise σ")
+    ax.set_ylabel(f"mean total cost ({summary['parameters']['eval_trials']} trials)")
+    ax.legend(frameon=False)
+    ax.set_title(f"PILCO vs A-PILCO, {summary['scenario']} (cf. Fig. 7-6)")
+    save(fig, out / f"{NAME}_fig7-6.png")
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    for r, style in zip(summary["fig7_7"], ("b-o", "r:s", "g--^")):
+        ax.plot(range(len(r["mean_curve"])), r["mean_curve"], style, ms=4,
+                label=f"{r['warm_start']} trial(s) with the old controller")
+    ax.axvline(INIT_TRIALS - 0.5, color="0.6", lw=0.8)
+    ax.set_xlabel("trial (left of the grey line: initialisation)")
+    ax.set_ylabel("total cost")
+    ax.legend(frameon=False, fontsize=8)
+    ax.set_title(f"Relearning at σ = {CURVE_SIGMA:g} with prior knowledge (cf. Fig. 7-7)")
+    save(fig, out / f"{NAME}_fig7-7.png")

@@ -1,0 +1,305 @@
+"""`ros2-pilco report <dir>...`: one Markdown + HTML report of finished experiments.
+
+Collects every experiment summary (``<name>.json`` with an ``experiment`` key) and
+every PNG in the given directories, tabulates our numbers beside the thesis's
+(:data:`THESIS`, the only place the thesis's reference values live) and lists the
+settings each study ran with. The report is built as a list of blocks rendered twice,
+to Markdown and to a self-contained HTML page (figures linked by relative path).
+"""
+
+from __future__ import annotations
+
+import datetime
+import html
+import json
+import os
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import yaml
+
+# Thesis reference values: experiment -> quantity -> value (number, or the thesis's statement).
+THESIS: dict[str, dict[str, Any]] = {
+    "controller-choice": {  # Section 4-3, Figs. 4-2..4-4: lowest total cost of any trial
+        "best total cost, second order, 5 basis, RBF": 3.43,
+        "best total cost, second order, 5 basis, GP": 3.28,
+        "best total cost, cart-pole, 10 basis, RBF": 6.52,
+        "best total cost, cart-pole, 10 basis, GP": 6.65,
+        "best total cost, cart-pole, 50 basis, RBF": "no solution found",
+        "best total cost, cart-pole, 50 basis, GP": "solved (local minimum: one extra swing)",
+    },
+    "noise-variance": {  # Section 6-1 / 6-1-1, Fig. 6-2b (cart-pole, 100 trials of 4 s)
+        "reference trials at N(0, 0.01²), σ_ε,π = 0.01 controller": 6.92,
+        "σ_ε,π = 0.01 controller at σ = 0.01": 7.44,
+        "σ_ε,π = 0.04 controller at σ = 0.01": 7.42,
+        "cost(σ = 0.02) / cost(σ = 0.01), σ_ε,π = 0.01 controller": 1.21,
+        "cost(σ = 0.03) / cost(σ = 0.01), σ_ε,π = 0.01 controller": 2.21,
+        "best controller at the largest σ": "σ_ε,π = 0.06",
+    },
+    "noise-skewness": {  # Section 6-1-2, Fig. 6-4b
+        "range of mean total cost over α": "6.7 – 8.5",
+        "trend of mean total cost with α": "none",
+    },
+    "noise-kurtosis": {  # Section 6-1-3, Fig. 6-6b
+        "lowest mean total cost (at ν)": "7.01 (ν = 6.2)",
+        "range of mean total cost for ν ≥ 3": "7 – 9",
+    },
+    "noise-extremes": {  # Section 6-1-4, Fig. 6-8b
+        "best controller on average over a": "σ_ε,π = 0.01",
+        "σ_ε,π = 0.01 controller, range over a": "low for all a",
+    },
+    "apilco-vs-pilco": {  # Sections 7-1 and 7-3, Figs. 7-6, 7-7
+        "fraction of σ > 0.01 where A-PILCO beats PILCO": 1.0,
+        "variance-trial σ̂ at true σ = 0.02": 0.0203,
+        "Fig. 7-7 best policy cost (0 / 1 / 2 warm-start trials)": "same value; fewer iterations with warm starts",
+    },
+    "gp-training-scaling": {  # Section 5-1-1 / 8-1-2
+        "largest multi-process time reduction [%]": "up to 40",
+    },
+}
+
+
+# ------------------------------------------------------------------ our numbers
+def _cost(s: dict, sigma_pi: float, setting: float) -> float | None:
+    return next((r["mean"] for r in s.get("results", []) if np.isclose(r["sigma_pi"], sigma_pi)
+                 and np.isclose(r["setting"], setting)), None)
+
+
+def _ratio(s: dict, setting: float) -> float | None:
+    a, b = _cost(s, 0.01, setting), _cost(s, 0.01, 0.01)
+    return a / b if a is not None and b else None
+
+
+def _main(s: dict) -> list[dict]:
+    return [r for r in s.get("results", []) if np.isclose(r["sigma_pi"], 0.01)]
+
+
+def _best_at_largest(s: dict) -> str | None:
+    rs = s.get("results", [])
+    if not rs:
+        return None
+    top = max(r["setting"] for r in rs)
+    best = min((r for r in rs if r["setting"] == top), key=lambda r: r["mean"])
+    return f"σ_ε,π = {best['sigma_pi']:g}"
+
+
+def _best_on_average(s: dict) -> str | None:
+    by: dict[float, list[float]] = {}
+    for r in s.get("results", []):
+        by.setdefault(r["sigma_pi"], []).append(r["mean"])
+    return f"σ_ε,π = {min(by, key=lambda k: np.mean(by[k])):g}" if by else None
+
+
+def _span(rs: list[dict]) -> str | None:
+    return f"{min(r['mean'] for r in rs):.2f} – {max(r['mean'] for r in rs):.2f}" if rs else None
+
+
+def _choice(case: str, ctrl: str) -> Callable[[dict], Any]:
+    return lambda s: s.get("best_costs", {}).get(case, {}).get(ctrl)
+
+
+def _sigma_hat(s: dict, sigma: float) -> float | None:
+    return next((r.get("sigma_hat") for r in s.get("fig7_6", []) if np.isclose(r["sigma"], sigma)), None)
+
+
+def _trend_text(t: dict | None) -> str | None:
+    return f"slope {t['slope']:.3g} ± {t['slope_se']:.2g} per unit (z = {t['z']:.2f})" if t else None
+
+
+def _kurtosis_best(s: dict) -> str | None:
+    rs = _main(s)
+    if not rs:
+        return None
+    b = min(rs, key=lambda r: r["mean"])
+    return f"{b['mean']:.2f} (ν = {b['setting']:g})"
+
+
+OURS: dict[str, dict[str, Callable[[dict], Any]]] = {
+    "controller-choice": {f"best total cost, {label}, {n} basis, {c.upper()}": _choice(case, c)
+                          for case, label, n in (("second_order-5", "second order", 5),
+                                                 ("cartpole-10", "cart-pole", 10), ("cartpole-50", "cart-pole", 50))
+                          for c in ("rbf", "gp")},
+    "noise-variance": {
+        "reference trials at N(0, 0.01²), σ_ε,π = 0.01 controller": lambda s: s.get("reference", {}).get("mean"),
+        "σ_ε,π = 0.01 controller at σ = 0.01": lambda s: _cost(s, 0.01, 0.01),
+        "σ_ε,π = 0.04 controller at σ = 0.01": lambda s: _cost(s, 0.04, 0.01),
+        "cost(σ = 0.02) / cost(σ = 0.01), σ_ε,π = 0.01 controller": lambda s: _ratio(s, 0.02),
+        "cost(σ = 0.03) / cost(σ = 0.01), σ_ε,π = 0.01 controller": lambda s: _ratio(s, 0.03),
+        "best controller at the largest σ": _best_at_largest,
+    },
+    "noise-skewness": {
+        "range of mean total cost over α": lambda s: _span(_main(s)),
+        "trend of mean total cost with α": lambda s: _trend_text(s.get("trend")),
+    },
+    "noise-kurtosis": {
+        "lowest mean total cost (at ν)": _kurtosis_best,
+        "range of mean total cost for ν ≥ 3": lambda s: _span([r for r in _main(s) if r["setting"] >= 3]),
+    },
+    "noise-extremes": {
+        "best controller on average over a": _best_on_average,
+        "σ_ε,π = 0.01 controller, range over a": lambda s: _span(_main(s)),
+    },
+    "apilco-vs-pilco": {
+        "fraction of σ > 0.01 where A-PILCO beats PILCO": lambda s: s.get("apilco_better_fraction"),
+        "variance-trial σ̂ at true σ = 0.02": lambda s: _sigma_hat(s, 0.02),
+        "Fig. 7-7 best policy cost (0 / 1 / 2 warm-start trials)": lambda s: " / ".join(
+            f"{r['best_policy_cost']:.2f}" for r in s.get("fig7_7", [])) or None,
+    },
+    "gp-training-scaling": {
+        "largest multi-process time reduction [%]": lambda s: max(
+            (r["multiprocess_reduction_pct"] for r in s.get("rows", [])), default=None),
+    },
+}
+FIGURE_PREFIX = {"gp-training-scaling": "gp_scaling"}
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+# ------------------------------------------------------------------ collection
+def find_summaries(d: Path) -> list[tuple[Path, dict]]:
+    """(path, summary) of every experiment summary JSON in ``d`` (caches skipped)."""
+    out = []
+    for p in sorted(d.glob("*.json")):
+        if p.name.endswith(".cache.json"):
+            continue
+        try:
+            s = json.loads(p.read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(s, dict) and isinstance(s.get("experiment"), str):
+            out.append((p, s))
+    return out
+
+
+def _settings_items(s: dict) -> list[str]:
+    items = [f"scenario: {s.get('scenario', '—')}", f"quick: {s.get('quick', False)}",
+             f"seeds: {s.get('seeds', '—')}"]
+    for k, v in (s.get("parameters") or {}).items():
+        text = json.dumps(v, ensure_ascii=False)
+        items.append(f"{k}: {text if len(text) <= 300 else text[:297] + '...'}")
+    for k in ("E", "max_iter", "workers"):
+        if k in s:
+            items.append(f"{k}: {s[k]}")
+    if "cache" in s:
+        c = s["cache"]
+        items.append(f"cache: invocation {c.get('invocation')}, {c.get('computed')} units computed, "
+                     f"{c.get('reused')} reused")
+    if "wall_seconds" in s:
+        items.append(f"wall time of the last invocation: {s['wall_seconds']:.0f} s")
+    return items
+
+
+def build_blocks(dirs: list[Path], out_dir: Path) -> list[tuple]:
+    """The report as blocks: ("h1"|"h2"|"h3"|"p", text), ("ul", items), ("table", head, rows),
+    ("img", relpath, caption), ("pre", text)."""
+    found = [(d, p, s) for d in dirs for p, s in find_summaries(d)]
+    blocks: list[tuple] = [("h1", "ros2_pilco experiment report"),
+                           ("p", f"Generated {datetime.datetime.now().isoformat(timespec='seconds')} from "
+                                 + ", ".join(str(d) for d in dirs) + ".")]
+    rows = []
+    for d, _, s in found:
+        name = s["experiment"]
+        for q, ref in THESIS.get(name, {}).items():
+            fn = OURS.get(name, {}).get(q)
+            try:
+                ours = fn(s) if fn else None
+            except (KeyError, TypeError, ValueError, IndexError):
+                ours = None
+            run = ", ".join(v for v in (s.get("scenario"), "quick" if s.get("quick") else None) if v)
+            rows.append((name, q, _fmt(ours), _fmt(ref), f"{d} ({run})" if run else str(d)))
+    blocks += [("h2", "Our numbers beside the thesis's"),
+               ("p", "Thesis values: Chapter 4 for the second-order system and the cart-pole, Chapters 6 and 7 "
+                     "for the cart-pole only (100 evaluation trials of 4 s, ten learning iterations). Quick runs "
+                     "use tiny learning budgets (and the second-order system), so their numbers only show that "
+                     "the pipeline works; compare full runs. — means not measured in these runs."),
+               ("table", ("experiment", "quantity", "ours", "thesis", "run"), rows)]
+    if not found:
+        blocks.append(("p", "No experiment summaries found."))
+    for d in dirs:
+        pngs = sorted(d.glob("*.png"))
+        used: set[Path] = set()
+        for p, s in find_summaries(d):
+            name = s["experiment"]
+            blocks += [("h2", f"{name} — {d}"), ("h3", "Settings"), ("ul", _settings_items(s))]
+            prefix = FIGURE_PREFIX.get(name, name)
+            for png in [q for q in pngs if q.stem.startswith(prefix)]:
+                used.add(png)
+                blocks.append(("img", os.path.relpath(png, out_dir), png.name))
+            if s.get("settings"):
+                text = yaml.safe_dump(s["settings"], sort_keys=False, default_flow_style=None, width=100)
+                blocks += [("h3", f"Scenario settings ({p.name})"), ("pre", text)]
+        rest = [q for q in pngs if q not in used]
+        if rest:
+            blocks.append(("h2", f"Further figures in {d}"))
+            blocks += [("img", os.path.relpath(q, out_dir), q.name) for q in rest]
+    return blocks
+
+
+# ------------------------------------------------------------------ rendering
+def _md_cell(text: str) -> str:
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def to_markdown(blocks: list[tuple]) -> str:
+    out: list[str] = []
+    for b in blocks:
+        kind = b[0]
+        if kind in ("h1", "h2", "h3"):
+            out.append("#" * int(kind[1]) + " " + b[1])
+        elif kind == "p":
+            out.append(b[1])
+        elif kind == "ul":
+            out.append("\n".join(f"- {_md_cell(i)}" for i in b[1]))
+        elif kind == "table":
+            head, rows = b[1], b[2]
+            lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+            lines += ["| " + " | ".join(_md_cell(c) for c in r) + " |" for r in rows]
+            out.append("\n".join(lines))
+        elif kind == "img":
+            out.append(f"![{b[2]}]({b[1]})")
+        elif kind == "pre":
+            out.append("<details><summary>show</summary>\n\n```yaml\n" + b[1] + "\n```\n</details>")
+    return "\n\n".join(out) + "\n"
+
+
+def to_html(blocks: list[tuple]) -> str:
+    e = html.escape
+    out = ["<!DOCTYPE html><html><head><meta charset='utf-8'><title>ros2_pilco experiment report</title>",
+           "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:collapse}"
+           "td,th{border:1px solid #999;padding:3px 8px}img{max-width:100%}</style></head><body>"]
+    for b in blocks:
+        kind = b[0]
+        if kind in ("h1", "h2", "h3", "p"):
+            out.append(f"<{kind}>{e(b[1])}</{kind}>")
+        elif kind == "ul":
+            out.append("<ul>" + "".join(f"<li>{e(i)}</li>" for i in b[1]) + "</ul>")
+        elif kind == "table":
+            out.append("<table><tr>" + "".join(f"<th>{e(h)}</th>" for h in b[1]) + "</tr>"
+                       + "".join("<tr>" + "".join(f"<td>{e(str(c))}</td>" for c in r) + "</tr>" for r in b[2])
+                       + "</table>")
+        elif kind == "img":
+            out.append(f"<figure><img src='{e(b[1])}' alt='{e(b[2])}'><figcaption>{e(b[2])}</figcaption></figure>")
+        elif kind == "pre":
+            out.append(f"<details><summary>show</summary><pre>{e(b[1])}</pre></details>")
+    out.append("</body></html>")
+    return "\n".join(out) + "\n"
+
+
+def write_report(dirs: list[Path], out: Path) -> tuple[Path, Path]:
+    """Write ``out`` (Markdown) and ``out`` with suffix .html; returns both paths."""
+    missing = [str(d) for d in dirs if not d.is_dir()]
+    if missing:
+        raise FileNotFoundError(f"not a directory: {', '.join(missing)}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    blocks = build_blocks(dirs, out.resolve().parent)
+    out.write_text(to_markdown(blocks))
+    page = out.with_suffix(".html")
+    page.write_text(to_html(blocks))
+    return out, page

@@ -1,0 +1,195 @@
+"""Thesis studies as commands (controller-choice, noise-*, apilco-vs-pilco) and the report.
+
+The --quick variants run through ``ros2_pilco.cli.main`` on the second-order system; the
+assertions are properties (noise effects, no skewness trend, exact noise statistics,
+resumption from the cache, costs recomputed by hand), not fixed numbers.
+"""
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from ros2_pilco.cli import main as cli_main
+from ros2_pilco.experiments.common import ResultCache, evaluate_policy, trend
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _compile_cache(tmp_path_factory):
+    """One JAX compilation cache for the module: the studies share compiled policy searches."""
+    mp = pytest.MonkeyPatch()
+    mp.setenv("ROS2_PILCO_JAX_CACHE", str(tmp_path_factory.mktemp("jax_cache")))
+    yield
+    mp.undo()
+
+
+@pytest.fixture(scope="module")
+def noise_dir(tmp_path_factory):
+    """The four quick noise studies in one directory (they share the learned controllers)."""
+    out = tmp_path_factory.mktemp("noise")
+    for name in ("noise-variance", "noise-skewness", "noise-kurtosis", "noise-extremes"):
+        assert cli_main(["experiment", name, "--quick", "--out", str(out)]) == 0
+    return out
+
+
+def _load(out, name):
+    s = json.loads((out / f"{name}.json").read_text())
+    with open(out / f"{name}.csv") as f:
+        rows = list(csv.DictReader(f))
+    return s, rows
+
+
+def _result(s, sigma_pi, setting):
+    return next(r for r in s["results"] if r["sigma_pi"] == sigma_pi and r["setting"] == setting)
+
+
+def test_noise_variance_costs_grow_with_noise_and_noise_has_its_variance(noise_dir):
+    s, rows = _load(noise_dir, "noise-variance")
+    grid, sigmas = s["parameters"]["grid"], s["parameters"]["sigma_pi"]
+    assert len(s["results"]) == len(rows) == len(grid) * len(sigmas)
+    for name in ("noise-variance.png", "noise-variance_rms.png"):
+        assert (noise_dir / name).stat().st_size > 1000
+    # same draws for every sigma: paired differences of the sigma_pi = 0.01 controller's trials
+    lo, hi = _result(s, 0.01, 0.01), _result(s, 0.01, max(grid))
+    d = np.array(hi["per_seed"][0]["costs"]) - np.array(lo["per_seed"][0]["costs"])
+    assert d.mean() > 2 * d.std(ddof=1) / math.sqrt(d.size), d
+    # measured - true state at sigma = 0.1: mean square over t, d, trials is sigma^2 within 4 SE
+    n = hi["trials"] * len(s["state_names"]) * (s["settings"]["horizon"] + 1)
+    ms = np.mean(np.square(hi["rms_measurement"]))
+    assert abs(ms / 0.1**2 - 1) < 4 * math.sqrt(2 / n)
+    rms = np.asarray(s["reference"]["rms_vs_prediction"])
+    assert rms.shape == (s["settings"]["horizon"] + 1, len(s["state_names"])) and np.all(np.isfinite(rms))
+
+
+def test_noise_skewness_shows_no_trend_at_fixed_variance(noise_dir):
+    s, _ = _load(noise_dir, "noise-skewness")
+    assert abs(s["trend"]["z"]) < 3, s["trend"]
+    n = s["parameters"]["eval_trials"] * len(s["state_names"]) * (s["settings"]["horizon"] + 1)
+    for r in s["results"]:  # Eq. (6-4): every alpha keeps the variance at 0.01^2
+        assert abs(np.mean(np.square(r["rms_measurement"])) / 0.01**2 - 1) < 4 * math.sqrt(2 / n), r["setting"]
+
+
+def test_noise_kurtosis_and_extremes(noise_dir):
+    k, _ = _load(noise_dir, "noise-kurtosis")
+    heavy = _result(k, 0.01, min(k["parameters"]["grid"]))  # nu = 0.5: infinite variance
+    assert np.max(heavy["rms_measurement"]) > 10 * 0.01
+    e, _ = _load(noise_dir, "noise-extremes")
+    exact = _result(e, 0.01, 0.01)  # a = sigma: p = 1/2, every sample is +-a (Eq. 6-10)
+    np.testing.assert_allclose(exact["rms_measurement"], 0.01, rtol=1e-12)
+    assert {r["sigma_pi"] for r in e["results"]} == set(e["parameters"]["sigma_pi"])
+    assert (noise_dir / "noise-extremes.png").stat().st_size > 1000
+
+
+def test_rerun_resumes_from_the_cache(noise_dir, capsys):
+    before = json.loads((noise_dir / "noise-variance.json").read_text())
+    assert cli_main(["experiment", "noise-variance", "--quick", "--out", str(noise_dir)]) == 0
+    after = json.loads((noise_dir / "noise-variance.json").read_text())
+    assert after["cache"]["invocation"] == before["cache"]["invocation"] + 1
+    assert after["cache"]["computed"] == 0 and after["cache"]["reused"] == before["cache"]["computed"] > 0
+    assert after["policies_learned"] == 0
+    assert [r["mean"] for r in after["results"]] == [r["mean"] for r in before["results"]]
+    assert "(cached)" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_controller_choice_records_trials_and_the_best_trial(tmp_path):
+    out = tmp_path / "cc"
+    assert cli_main(["experiment", "controller-choice", "--quick", "--out", str(out)]) == 0
+    s, rows = _load(out, "controller-choice")
+    assert set(s["best_costs"]["second_order-5"]) == {"rbf", "gp"}
+    assert (out / "controller-choice_second_order-5.png").stat().st_size > 1000
+    assert len(rows) == sum(len(r["costs"]) for r in s["runs"]) == 4  # 2 controllers x (1 random + 1 policy)
+    for r in s["runs"]:
+        policy = [(c, i) for i, (c, k) in enumerate(zip(r["costs"], r["kinds"])) if k == "policy"]
+        assert (r["best_cost"], r["best_trial"]) == min(policy)
+        x = np.asarray(r["best"]["states_true"])
+        assert x.shape == (41, 2) and np.asarray(r["best"]["actions"]).shape == (40, 1)
+        # Eq. (3-70) by hand: target [1, 0] (Eq. 4-6), width 1/4, summed over t = 1..H
+        naive = sum(1 - math.exp(-0.5 * ((a - 1) ** 2 + b**2) / 0.25**2) for a, b in x[1:])
+        assert r["best_cost"] == pytest.approx(naive, rel=1e-12)
+
+
+def test_report_shows_every_figure_and_the_thesis_numbers(noise_dir, tmp_path):
+    md = tmp_path / "rep" / "report.md"
+    assert cli_main(["report", str(noise_dir), "--out", str(md)]) == 0
+    text, page = md.read_text(), md.with_suffix(".html").read_text()
+    pngs = sorted(p.name for p in noise_dir.glob("*.png"))
+    assert len(pngs) >= 8
+    for name in pngs:
+        assert f"{name})" in text and f"{name}'" in page
+    assert "| thesis |" in text and "6.92" in text and "7.44" in text and "<th>thesis</th>" in page
+    assert "eval_trials: 10" in text and "second_order" in text
+
+
+def test_report_rejects_a_missing_directory(tmp_path, capsys):
+    assert cli_main(["report", str(tmp_path / "nope"), "--out", str(tmp_path / "r.md")]) == 2
+    assert "not a directory" in capsys.readouterr().err
+
+
+def test_evaluate_policy_matches_adaptive_evaluate():
+    from ros2_pilco.core.adaptive import evaluate
+    from ros2_pilco.core.pilco import PilcoSession
+    from ros2_pilco.core.scenario import load_scenario
+
+    scn = load_scenario("second_order").with_overrides({"controller.type": "gp"})
+    session = PilcoSession(scn, rng=np.random.default_rng(3))
+    ours = evaluate_policy(session.policy, scn, 0.05, 4, seed=11)
+    assert ours["costs"] == evaluate(session.policy.action, session, scn, 0.05, 4, seed=11)
+    with pytest.raises(ValueError, match="trials"):
+        evaluate_policy(session.policy, scn, 0.05, 0, seed=11)
+
+
+def test_result_cache_counts_and_persists(tmp_path):
+    path = tmp_path / "x.cache.json"
+    calls = []
+    c = ResultCache(path)
+    assert c.get("a", lambda: calls.append(1) or 1.5) == 1.5
+    assert c.get("a", lambda: calls.append(1) or 9.0) == 1.5
+    c2 = ResultCache(path)
+    assert c2.get("a", lambda: calls.append(1) or 9.0) == 1.5
+    assert calls == [1] and c.stats() == {"invocation": 1, "computed": 1, "reused": 1}
+    assert c2.stats() == {"invocation": 2, "computed": 0, "reused": 1}
+    # NaN (a failed policy search's predicted cost) is stored as null, NumPy values as plain JSON
+    assert c2.get("b", lambda: {"p": float("nan"), "q": np.float64(2.0), "r": np.arange(2)}) == \
+        {"p": None, "q": 2.0, "r": [0, 1]}
+    assert json.loads(path.read_text())["units"]["b"]["p"] is None
+
+
+def test_trend_slope_and_its_standard_error():
+    x = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
+    t = trend(x, 3.0 + 0.5 * x, [0.2] * 5)
+    assert t["slope"] == pytest.approx(0.5) and t["slope_se"] == pytest.approx(0.2 / math.sqrt(10))
+    assert t["change_over_range"] == pytest.approx(2.0) and t["spread"] == pytest.approx(2.0)
+
+
+@pytest.mark.slow
+def test_apilco_vs_pilco_reuses_the_noise_policy(noise_dir):
+    assert cli_main(["experiment", "apilco-vs-pilco", "--quick", "--out", str(noise_dir)]) == 0
+    s, rows = _load(noise_dir, "apilco-vs-pilco")
+    assert s["policies_learned"] == 0  # the sigma_pi = 0.01 controller of the noise studies
+    v, _ = _load(noise_dir, "noise-variance")
+    p = next(r for r in s["fig7_6"] if r["sigma"] == 0.1)
+    assert p["pilco"]["mean"] == _result(v, 0.01, 0.1)["mean"]  # same policy, draws and settings
+    assert p["sigma_hat"] == pytest.approx(0.1, rel=0.2)  # 10 s variance trial, Eq. (7-5)
+    for r in s["fig7_7"]:
+        k = r["warm_start"]
+        assert r["kinds"] == ["warm"] * k + ["random"] * (2 - k) + ["policy"]
+    assert len(rows) == len(s["fig7_6"]) + 1 + 3 * 3
+    for name in ("apilco-vs-pilco_fig7-6.png", "apilco-vs-pilco_fig7-7.png"):
+        assert (noise_dir / name).stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_cartpole_code_paths_run_with_tiny_budgets(tmp_path):
+    tiny = ["--scenario", "cartpole", "--quick", "--eval-trials", "2", "--set", "learning.max_trials=1",
+            "--set", "learning.policy_iters=2", "--set", "learning.gp_train_iters=10"]
+    out = tmp_path / "cp"
+    for name in ("controller-choice", "noise-variance", "apilco-vs-pilco"):
+        assert cli_main(["experiment", name, "--out", str(out), *tiny]) == 0, name
+    cc = json.loads((out / "controller-choice.json").read_text())
+    assert set(cc["best_costs"]) == {"cartpole-10", "cartpole-50"}
+    assert all(len(r["best"]["states_true"]) == 26 for r in cc["runs"])  # 2.5 s trials, H = 25
+    nv = json.loads((out / "noise-variance.json").read_text())
+    assert nv["scenario"] == "cartpole" and nv["settings"]["horizon"] == 40
