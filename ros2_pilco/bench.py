@@ -58,7 +58,8 @@ def bench_rollout(n: int, repeat: int, controller: str = "rbf", basis: int = 10)
     post = posterior(X, Y, hyp)
     pol = session.policy.params
     fg = value_and_grad_fn(pol, session.spec)
-    args = (jnp.asarray(controllers.flatten(pol)), type(post)(*(jnp.asarray(a) for a in post)),
+    args = (jnp.asarray(controllers.flatten(pol)), type(pol)(*(jnp.asarray(a, dtype=float) for a in pol)),
+            type(post)(*(jnp.asarray(a) for a in post)),
             jnp.asarray(scn.initial_state.mu0), jnp.asarray(scn.initial_state.sigma0))
     t0 = time.perf_counter()
     fg(*args)[1].block_until_ready()

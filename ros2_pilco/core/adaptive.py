@@ -133,7 +133,7 @@ def run_adaptive(scn: Scenario, *, seed: int, schedule: str, learn_trials: int, 
         session = PilcoSession(scn, rng=rng, sigma_pi=vt["sigma_hat"], policy=old.policy)
         session.hyper = old.hyper  # warm start of the GP hyper-parameters
         events.append({"event": "relearn_start", "t": system.clock - t_op, "sigma_pi": session.sigma_pi})
-        initial_trials(session, system, log_, warm_start=warm,
+        initial_trials(session, system, log_, warm_start=warm, warm_policy=old_policy,
                        random=max(0, scn.learning.initial_random_trials - warm))
         learning_iterations(session, system, log_, relearn_trials)
         events.append({"event": "relearn_end", "t": system.clock - t_op})

@@ -20,6 +20,7 @@ from ros2_pilco import __version__
 from ros2_pilco.core.persistence import save_artifact, save_dataset
 from ros2_pilco.core.pilco import PilcoSession, measurement_noise
 from ros2_pilco.core.plants import make_plant, rollout_trial
+from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario
 
 log = logging.getLogger(__name__)
@@ -98,10 +99,15 @@ def save_policy_and_model(session: PilcoSession, out: Path, trial: int) -> None:
 
 
 def initial_trials(session: PilcoSession, system: SimulatedSystem, log_: TrialLog, *, random: int,
-                   warm_start: int = 0) -> None:
-    """Warm-start trials with the policy at hand (Section 7-3), then random-input trials."""
+                   warm_start: int = 0, warm_policy: Policy | None = None) -> None:
+    """Warm-start trials with the policy at hand (Section 7-3), then random-input trials.
+
+    ``warm_policy`` (default: the session's policy) is the controller *as it was learned*: a
+    GP controller re-parametrised with a new σ_ε,π is a different function (Eq. (3-49)).
+    """
+    warm = session.policy if warm_policy is None else warm_policy
     for _ in range(warm_start):
-        log_.record(session, "warm", system.run(lambda y, t: session.policy.action(y)))
+        log_.record(session, "warm", system.run(lambda y, t: warm.action(y)))
     for _ in range(random):
         log_.record(session, "random", system.run(lambda y, t: session.random_action()))
 

@@ -10,6 +10,7 @@ finite value fails loudly so the caller keeps its previous policy.
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from dataclasses import dataclass
@@ -41,10 +42,21 @@ class PolicySearchResult:
 
 
 def value_and_grad_fn(like: controllers.ControllerParams, spec: RolloutSpec) -> Callable:
-    """A jitted ``(vec, model, m0, s0) -> (J, dJ/dvec)`` for policies shaped like ``like``."""
+    """A jitted ``(vec, like, model, m0, s0) -> (J, dJ/dvec)`` for policies of ``like``'s type.
+
+    ``like`` supplies the fixed entries (σ_ε,π of a GP controller) as an argument, not a
+    compiled-in constant, and the function is cached per (controller type, spec): a new
+    learning iteration with the same array shapes (n >= M with the sparse model, a resumed
+    session, a new σ_ε,π) reuses the compiled rollout instead of recompiling (~7 s).
+    """
+    return _value_and_grad_fn(type(like), spec)
+
+
+@functools.lru_cache(maxsize=16)
+def _value_and_grad_fn(kind: type, spec: RolloutSpec) -> Callable:
     import jax
 
-    def objective(vec, model, m0, s0):
+    def objective(vec, like, model, m0, s0):
         return expected_return(controllers.unflatten(vec, like), model, m0, s0, spec)
 
     return jax.jit(jax.value_and_grad(objective))
@@ -66,6 +78,7 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
     enable_jax_x64()
     start = time.perf_counter()
     fg = value_and_grad_fn(policy0, spec)
+    jlike = type(policy0)(*(jnp.asarray(a, dtype=float) for a in policy0))
     jmodel = GPPosterior(*(None if a is None else jnp.asarray(a) for a in model))
     jm0, js0 = jnp.asarray(m0, dtype=float), jnp.asarray(s0, dtype=float)
     best = {"f": np.inf, "x": None}
@@ -75,7 +88,7 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
         if should_stop is not None:
             should_stop()
         count["n"] += 1
-        f, g = fg(jnp.asarray(x), jmodel, jm0, js0)
+        f, g = fg(jnp.asarray(x), jlike, jmodel, jm0, js0)
         f, g = float(f), np.asarray(g, dtype=float)
         if not (np.isfinite(f) and np.all(np.isfinite(g))):
             return 1e6, np.zeros_like(x)

@@ -489,7 +489,7 @@ class LearnerNode(Node):
             sess.add_trial(obs, act, kind)
             self.data_points = sess.dataset.n
             self.costs.append(cost)
-            self.solved = self.solved or solved
+            self.solved = self.solved or (solved and kind == "policy")  # a new policy solved it
         self._event({"type": "trial", **meta, "artifact": path, "steps": steps, **extra})
         self.trial = tid + 1
         ms = self.model_s if kind == "policy" else 0.0

@@ -1,9 +1,19 @@
-"""Flagship: the launched four-node system learns the cart-pole swing-up online.
+"""Flagship: the launched four-node system learns the cart-pole swing-up online, then adapts.
 
 `ros2-pilco launch` starts plant (lockstep), controller, monitor and learner from an empty
-data directory. The test judges success itself from /pilco/ground_truth: some trial must
-end with the pole within 0.2 rad of upright and the cart within 0.2 m of the centre over
-its last second, within 15 learning trials. Telemetry is checked along the way.
+data directory, with A-PILCO available (retrain with a variance trial, switched on by the
+test). The tests judge everything themselves from /pilco/ground_truth:
+
+1. PILCO (issue 4, runs in CI): some learning trial ends with the pole within 0.2 rad of
+   upright and the cart within 0.2 m of the centre over its last second, within
+   ``MAX_TRIALS`` learning trials (the issue allows 15; 5 online runs needed 2-4).
+2. A-PILCO (issue 5, opt-in ``ROS2_PILCO_FLAGSHIP=1``): after 1, the plant's σ steps
+   0.01 -> 0.04. With the monitor's retrain off, the test measures the old policy under the
+   new noise (plant resets, H steps each); then it switches retrain on: the χ² rule is out
+   of bounds, the monitor calls the learner, which runs the variance trial (σ̂ ≈ 0.04),
+   relearns with σ_ε,π = σ̂ from the old policy, publishes new policies and operates again
+   with the best one. The same evaluation with that policy must give a lower mean cost than
+   the old one. Measured so far: it does not (see the test's docstring).
 """
 
 from __future__ import annotations
@@ -15,24 +25,38 @@ import numpy as np
 import pytest
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+from std_msgs.msg import UInt64MultiArray
+from std_srvs.srv import Trigger
 
+from ros2_pilco.core.cost import point_cost
+from ros2_pilco.core.pilco import cost_spec
 from ros2_pilco.core.scenario import load_scenario
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco_msgs.msg import LearnerStatus, Policy, TrackerStatus
+from tests.ros.harness import wait_until
+from tests.ros.node_helpers import NS, set_params
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-TIMEOUT = float(os.environ.get("ROS2_PILCO_FLAGSHIP_TIMEOUT", 2400))
+TIMEOUT = float(os.environ.get("ROS2_PILCO_FLAGSHIP_TIMEOUT", 1800))
+EVAL_EPISODES = 4
+NEW_SIGMA = 0.04
+MAX_TRIALS = 8  # policy trials per session; the swing-up took 2-4 (5 online and 5 offline runs)
 
 
-def episodes(msgs: list[JointState], jm: conv.JointMap) -> list[np.ndarray]:
-    """Split the ground-truth stream at episode starts (empty effort = first sample after a reset)."""
-    out: list[list[np.ndarray]] = []
-    for m in msgs:
+def episodes(truth: list[JointState], index: list[UInt64MultiArray], jm: conv.JointMap) -> dict[int, np.ndarray]:
+    """True states per plant episode (episode k >= 1 starts at the k-th reset; 0 is start-up).
+
+    The plant's ``sample_index`` stream [k, episode, stamp_ns] maps each sample's stamp to
+    its episode, so a late subscription or a long start-up stream cannot shift the count.
+    """
+    episode_of = {int(m.data[2]): int(m.data[1]) for m in index}
+    out: dict[int, list[np.ndarray]] = {}
+    for m in truth:
         s = conv.sample_from_joint_state(jm, m)
-        if s.episode_start or not out:
-            out.append([])
-        out[-1].append(s.state)
-    return [np.array(e) for e in out]
+        e = episode_of.get(s.stamp_ns, 0)
+        if e > 0:
+            out.setdefault(e, []).append(s.state)
+    return {e: np.array(v) for e, v in sorted(out.items())}
 
 
 def solved(scn, x: np.ndarray) -> bool:
@@ -45,39 +69,99 @@ def solved(scn, x: np.ndarray) -> bool:
     return bool(np.all(angle_err < 0.2) and np.all(np.abs(tail[:, 0]) < 0.2))
 
 
-@pytest.mark.slow
-@pytest.mark.timeout(int(TIMEOUT) + 300)
-@pytest.mark.skipif(os.environ.get("ROS2_PILCO_FLAGSHIP") != "1",
-                    reason="opt-in (ROS2_PILCO_FLAGSHIP=1): ~15-25 min, and online learning does not yet solve "
-                           "the swing-up reliably within 15 trials (see issue 4)")
-def test_launched_system_learns_cartpole_swing_up(ros, tmp_path):
+def evaluate(ros, truth, scn, jm, n: int) -> list[float]:
+    """Total true cost (t = 1..H) of ``n`` episodes started by plant resets."""
+    spec, costs = cost_spec(scn), []
+    for _ in range(n):
+        answer = ros.call(Trigger, f"{NS}/plant/reset", Trigger.Request())
+        assert answer.success, answer.message
+        _, _, first = conv.parse_reset_message(answer.message)
+
+        def episode():
+            xs = [conv.sample_from_joint_state(jm, m) for m in truth.snapshot()[-3 * scn.horizon:]]
+            xs = [x.state for x in xs if x.stamp_ns >= first]
+            return [np.array(xs[: scn.horizon + 1])] if len(xs) > scn.horizon else None
+
+        x = wait_until(episode, 120, "an evaluation episode")[0]
+        costs.append(float(point_cost(spec, x[1:]).sum()))
+    return costs
+
+
+def launch_and_learn(ros, tmp_path):
+    """Launch the system, wait for the first session to end and check it learned the swing-up."""
     scn = load_scenario("cartpole")
     jm = conv.JointMap.for_plant("cartpole")
-    truth = ros.subscribe(JointState, "/pilco/ground_truth", 100000)
-    status = ros.subscribe(LearnerStatus, "/pilco/learner/status", 10000)
-    tracker = ros.subscribe(TrackerStatus, "/pilco/monitor/status", 100000)
-    policies = ros.subscribe(Policy, "/pilco/policy", LATCHED)
+    topics = {"truth": ros.subscribe(JointState, "/pilco/ground_truth", 100000),
+              "index": ros.subscribe(UInt64MultiArray, "/pilco/plant/sample_index", 100000),
+              "status": ros.subscribe(LearnerStatus, "/pilco/learner/status", 10000),
+              "tracker": ros.subscribe(TrackerStatus, "/pilco/monitor/status", 100000),
+              "policies": ros.subscribe(Policy, "/pilco/policy", LATCHED)}
     launch = ros.start("launch", "ros2-pilco", "launch", "--scenario", "cartpole", "--lockstep",
-                       "--data-dir", str(tmp_path / "data"))
+                       "--data-dir", str(tmp_path / "data"),
+                       "--param", "monitor:retrain.enabled=false", "--param", "monitor:retrain.variance_trial=true",
+                       "--param", "learner:variance_trial_duration=30.0",
+                       "--param", f"learner:max_trials={MAX_TRIALS}")
     for node in ("plant", "controller", "monitor", "learner"):
         ros.wait_for_node(node, timeout=60)
 
+    status, tracker, policies = topics["status"], topics["tracker"], topics["policies"]
     final = status.wait_for(1, timeout=TIMEOUT, where=lambda m: m.phase in ("operating", "error"))[-1]
     assert final.phase == "operating", final.message
     assert launch.alive(), launch.output()[-3000:]
-
-    eps = episodes(truth.snapshot(), jm)
-    trials = [e for e in eps if e.shape[0] >= scn.horizon + 1]
-    assert len(trials) <= 1 + 15, f"{len(trials)} trials"
-    wins = [i for i, e in enumerate(trials) if solved(scn, e)]
-    assert wins, f"no trial solved; learner: {final.trial_costs}"
-    # the learner (judging from measurements) agrees that the session ended solved
-    assert final.solved
-
-    # telemetry: trial costs reported per trial and the last one low; a policy was published
+    eps = episodes(topics["truth"].snapshot(), topics["index"].snapshot(), jm)
+    trials = [e for e in eps.values() if e.shape[0] >= scn.horizon + 1]
+    assert len(trials) <= 1 + MAX_TRIALS, f"{len(trials)} trials"
+    assert any(solved(scn, e) for e in trials), f"no trial solved; learner: {final.trial_costs}"
+    assert final.solved  # the learner (judging from measurements) agrees
     assert len(final.trial_costs) == len(trials)
     assert final.trial_costs[-1] < 0.6 * final.trial_costs[0]
     assert len(policies) >= 1 and policies.last().controller_type == scn.controller.type
     ready = [m for m in tracker.snapshot() if m.ready and m.model_ready]
     assert ready and all(np.all(np.isfinite(m.chi2)) and m.sigma_hat > 0 for m in ready[-50:])
+    print(f"learned the swing-up online: trial costs {np.round(final.trial_costs, 2)}")
+    return scn, jm, launch, topics, final
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(int(TIMEOUT) + 300)
+def test_launched_system_learns_cartpole_swing_up(ros, tmp_path):
+    *_, launch, _, _ = launch_and_learn(ros, tmp_path)
+    assert launch.stop() == 0, launch.output()[-3000:]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(2 * int(TIMEOUT) + 300)
+@pytest.mark.skipif(os.environ.get("ROS2_PILCO_FLAGSHIP") != "1",
+                    reason="opt-in (ROS2_PILCO_FLAGSHIP=1): two online learning sessions, ~12-20 min, and the "
+                           "relearned policy has not yet beaten the old one at sigma 0.04 (issue 5)")
+def test_launched_system_adapts_to_a_noise_step(ros, tmp_path):
+    """Measured 2026-12-13 (one run): σ̂ = 0.0398; old policy at σ = 0.04: mean cost 8.67 over
+    4 episodes (it still swings up); relearned session (1 warm-start + 6 policy trials, fresh
+    data) trial costs 19.3 ... 12.5, its best policy 24.1 in evaluation: the assertion fails."""
+    scn, jm, launch, topics, final = launch_and_learn(ros, tmp_path)
+    truth, status, tracker, policies = topics["truth"], topics["status"], topics["tracker"], topics["policies"]
+    old_session = final.session
+
+    # ---- σ steps 0.01 -> 0.04: the old policy under the new noise -----------------------
+    assert all(r.successful for r in set_params(ros, "plant", **{"noise.std": NEW_SIGMA}))
+    old = evaluate(ros, truth, scn, jm, EVAL_EPISODES)
+    n_tracker = len(tracker)
+    wait_until(lambda: any(m.triggered for m in tracker.snapshot()[n_tracker:]), 60, "the chi-square rule to fire")
+
+    # ---- A-PILCO: trigger -> variance trial -> relearn -> new policy ----------------------
+    assert all(r.successful for r in set_params(ros, "monitor", **{"retrain.enabled": True}))
+    status.wait_for(1, timeout=120, where=lambda m: m.session > old_session)
+    new = status.wait_for(1, timeout=TIMEOUT, where=lambda m: m.session > old_session
+                          and m.phase in ("operating", "error"))[-1]
+    assert new.phase == "operating", new.message
+    phases = {m.phase for m in status.snapshot() if m.session == new.session}
+    assert {"variance_trial", "warm_start_trial", "policy_trial"} <= phases, phases
+    assert abs(new.sigma_pi - NEW_SIGMA) < 0.15 * NEW_SIGMA, new.sigma_pi  # σ̂ of the variance trial
+    assert policies.last().session == new.session
+    assert all(r.successful for r in set_params(ros, "monitor", **{"retrain.enabled": False}))
+    relearned = evaluate(ros, truth, scn, jm, EVAL_EPISODES)
+    print(f"old policy at sigma {NEW_SIGMA}: {np.round(old, 2)} (mean {np.mean(old):.2f}); "
+          f"relearned (sigma_pi {new.sigma_pi:.4f}): {np.round(relearned, 2)} (mean {np.mean(relearned):.2f}); "
+          f"learner costs {np.round(new.trial_costs, 2)}")
+    assert np.mean(relearned) < np.mean(old), (old, relearned)
     assert launch.stop() == 0, launch.output()[-3000:]
