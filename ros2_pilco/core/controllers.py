@@ -206,8 +206,12 @@ def moments(params: ControllerParams, m: Array, s: Array) -> Moments:
     return gp_moments(as_posterior(params), m, s, model_variance=False)
 
 
-def act(params: ControllerParams, x: Array) -> Array:
-    """Unsaturated action for a state x: [D] -> [F] or a batch [N, D] -> [N, F]."""
+def act(params: ControllerParams, x: Array, posterior: GPPosterior | None = None) -> Array:
+    """Unsaturated action for a state x: [D] -> [F] or a batch [N, D] -> [N, F].
+
+    ``posterior``: ``as_posterior(params)`` computed once beforehand (a deployed policy
+    does this, so a GP controller does not solve for its β, Eq. (3-49), at every step).
+    """
     d, _ = dims(params)
     validate(params)
     if np.ndim(x) not in (1, 2) or np.shape(x)[-1] != d:
@@ -218,7 +222,7 @@ def act(params: ControllerParams, x: Array) -> Array:
     if isinstance(params, LinearParams):
         u = xs @ params.W.T + params.b[None, :]  # Eq. (3-33)
     else:
-        post = as_posterior(params)
+        post = as_posterior(params) if posterior is None else posterior
         k = se_kernel(post.X, xs, post.log_ell, post.log_sf)  # [F, n, N]
         u = xp.einsum("fn,fnm->mf", post.beta, k)  # Eqs. (3-42), (3-47)
     return u[0] if np.ndim(x) == 1 else u

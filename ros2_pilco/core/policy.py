@@ -34,6 +34,9 @@ class Policy:
         if not all(np.isfinite(u) and u > 0 for u in self.u_max):
             raise ValueError(f"u_max must be positive and finite, got {self.u_max}")
         controllers.validate(self.params)
+        # RBF/GP controllers in posterior form, once: the run-time step is then one kernel row
+        post = None if isinstance(self.params, controllers.LinearParams) else controllers.as_posterior(self.params)
+        object.__setattr__(self, "_posterior", post)
 
     @property
     def action_dim(self) -> int:
@@ -41,7 +44,8 @@ class Policy:
 
     def action(self, y: np.ndarray) -> np.ndarray:
         """Saturated action for a measured state y [D] (or a batch [N, D])."""
-        return saturate(controllers.act(self.params, self.layout.features(y)), np.asarray(self.u_max))
+        u = controllers.act(self.params, self.layout.features(y), posterior=self._posterior)
+        return saturate(u, np.asarray(self.u_max))
 
     def to_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """(arrays, meta) for persistence or a Policy message."""
