@@ -257,3 +257,66 @@ def test_make_posterior_switches_and_pseudo_input_optimisation_improves():
     assert np.isclose(float(np.sum(fitc_nlml(X, Y, hyp, Z))), info["nlml_end"])
     sp_opt = make_posterior(X, Y, hyp, max_points=8, rng=np.random.default_rng(0), optimise=True, max_iter=15)
     np.testing.assert_allclose(sp_opt.X, Z)
+
+
+# --------------------------------------------- gp_training.py: analytic gradient, lock-step
+def _objective_ref(theta: np.ndarray, X: np.ndarray, y: np.ndarray) -> float:
+    """Penalised training objective from SciPy's Gaussian log density and the penalty's definition."""
+    d = X.shape[1]
+    ell, sf, sn = np.exp(theta[:d]), np.exp(theta[d]), np.exp(theta[d + 1])
+    K = _naive_kernel(X, X, ell, sf) + (sn**2 + gp_training.TRAIN_JITTER * sf**2) * np.eye(len(X))
+    lsx = np.log(np.std(X, axis=0))
+    pen = np.sum(((theta[:d] - lsx) / np.log(gp_training.LS_RATIO)) ** 30)
+    pen += ((theta[d] - theta[d + 1]) / np.log(gp_training.SNR_MAX)) ** 30
+    return -multivariate_normal(np.zeros(len(X)), K).logpdf(y) + pen
+
+
+def test_analytic_training_gradient_matches_finite_differences_and_autodiff():
+    rng = np.random.default_rng(12)
+    X, Y = _data(rng, n=30, d=3)
+    lsx = gp_training._log_std(X)
+    theta = np.column_stack([rng.uniform(-0.5, 0.5, (2, 3)), rng.uniform(-0.3, 0.3, 2), rng.uniform(-3, -1.5, 2)])
+    theta[1, 0] = lsx[0] + 1.3 * np.log(gp_training.LS_RATIO)  # penalty active (1.3^30 ~ 2600)
+    theta[1, 4] = theta[1, 3] - 1.1 * np.log(gp_training.SNR_MAX)  # SNR penalty active
+    vals, grads = gp_training._value_grad(theta, X, Y, lsx)
+    eps = 1e-5  # truncation ~eps^2, round-off ~1e-16 |f| cond(K) / eps: both << 1e-6 relative
+    for a in range(2):
+        assert vals[a] == pytest.approx(_objective_ref(theta[a], X, Y[:, a]), rel=1e-10)
+        for j in range(5):
+            up, dn = theta[a].copy(), theta[a].copy()
+            up[j] += eps
+            dn[j] -= eps
+            fd = (_objective_ref(up, X, Y[:, a]) - _objective_ref(dn, X, Y[:, a])) / (2 * eps)
+            assert abs(grads[a, j] - fd) <= 1e-6 * max(abs(fd), 1.0), (a, j, grads[a, j], fd)
+    assert np.abs(gp_training._penalty_grad(theta, lsx)[1, [0, 3, 4]]).min() > 50  # penalty terms exercised
+    v_jax, g_jax = gp_training._vg_batched(jnp.asarray(theta), jnp.asarray(X), jnp.asarray(Y), jnp.asarray(lsx))
+    np.testing.assert_allclose(vals, np.asarray(v_jax), rtol=1e-11)
+    np.testing.assert_allclose(grads, np.asarray(g_jax), rtol=1e-8, atol=1e-8)
+
+
+def test_analytic_objective_is_nan_where_the_cholesky_fails():
+    rng = np.random.default_rng(13)
+    X = np.repeat(rng.uniform(-2, 2, (10, 3)), 3, axis=0)  # triplicated inputs, no noise: K singular
+    y = rng.normal(size=30)
+    val, grad = gp_training._nlml_value_grad(np.array([0.0, 0.0, 0.0, 0.0, -25.0]), X, y, jitter=0.0)
+    assert np.isnan(val) and np.all(np.isnan(grad))
+
+
+def test_training_modes_agree_on_cartpole_data():
+    from ros2_pilco.core.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.pilco import PilcoSession
+    from ros2_pilco.core.scenario import load_scenario
+
+    scn = load_scenario("cartpole")
+    rng = np.random.default_rng(14)
+    # n <= 64 keeps OpenBLAS's potri single-threaded (threaded it is very slow on a loaded machine)
+    X, Y = collect_random(PilcoSession(scn, rng=rng), SimulatedSystem(scn, rng), 64)
+    hyp_b, info_b = gp_training.train_gp(X, Y, rng=np.random.default_rng(0), restarts=0, max_iter=300)
+    hyp_s, info_s = gp_training.train_gp(X, Y, rng=np.random.default_rng(0), restarts=0, max_iter=300,
+                                         batched=False)
+    assert Y.shape[1] == 4 and info_b["iterations"].shape == (4,) and info_b["converged"].shape == (4,)
+    assert np.all(info_b["converged"])
+    np.testing.assert_allclose(info_b["objective"], info_s["objective"], rtol=1e-7, atol=1e-6)
+    assert np.all(info_b["iterations"] <= 2 * info_s["iterations"] + 5)  # lock step needs no extra iterations
+    np.testing.assert_allclose(info_b["nlml"], np.asarray(gp_training.nlml(hyp_b, X, Y)), rtol=1e-9)
+    np.testing.assert_allclose(info_b["objective"] - gp_training.penalty(hyp_b, X), info_b["nlml"], rtol=1e-6)
