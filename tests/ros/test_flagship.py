@@ -6,7 +6,7 @@ test). The tests judge everything themselves from /pilco/ground_truth:
 
 1. PILCO (issue 4, runs in CI): some learning trial ends with the pole within 0.2 rad of
    upright and the cart within 0.2 m of the centre over its last second, within
-   ``MAX_TRIALS`` learning trials (the issue allows 15; 5 online runs needed 2-4).
+   ``MAX_TRIALS`` = 15 learning trials (8 online runs needed 2-7).
 2. A-PILCO (issue 5, opt-in ``ROS2_PILCO_FLAGSHIP=1``): after 1, the plant's σ steps
    0.01 -> 0.04. With the monitor's retrain off, the test measures the old policy under the
    new noise (plant resets, H steps each); then it switches retrain on: the χ² rule is out
@@ -37,10 +37,10 @@ from tests.ros.harness import wait_until
 from tests.ros.node_helpers import NS, set_params
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-TIMEOUT = float(os.environ.get("ROS2_PILCO_FLAGSHIP_TIMEOUT", 1800))
+TIMEOUT = float(os.environ.get("ROS2_PILCO_FLAGSHIP_TIMEOUT", 2700))
 EVAL_EPISODES = 4
 NEW_SIGMA = 0.04
-MAX_TRIALS = 8  # policy trials per session; the swing-up took 2-4 (5 online and 5 offline runs)
+MAX_TRIALS = 15  # policy trials per session (the issue's bound); online runs needed 2-7, offline 3-4
 
 
 def episodes(truth: list[JointState], index: list[UInt64MultiArray], jm: conv.JointMap) -> dict[int, np.ndarray]:
