@@ -79,7 +79,6 @@ def bench_gp_training(n: int, repeat: int, max_iter: int) -> None:
     _, _, X, Y = _cartpole_data(n, rng)
     res = {}
     for batched in (True, False):
-        train_gp(X[:50], Y[:50], rng=rng, restarts=0, max_iter=2, batched=batched)  # compile small shapes once
         res[batched] = _best_of(lambda: train_gp(X, Y, rng=np.random.default_rng(2), restarts=0,
                                                  max_iter=max_iter, batched=batched), repeat)
     speedup = res[False] / res[True]

@@ -15,6 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ros2_pilco.core.features import StateLayout
+from ros2_pilco.core.trig import wrap_to_pi
 
 
 class Transitions(NamedTuple):
@@ -204,7 +205,7 @@ class Dataset:
         y = tr.y_next - tr.y_prev
         if wrap_angle_increments and idx:
             cols = np.isin(np.arange(self.state_dim), idx)
-            y = np.where(cols, (y + np.pi) % (2 * np.pi) - np.pi, y)
+            y = np.where(cols, wrap_to_pi(y), y)
         return x, y
 
     # --- internals -------------------------------------------------------------------

@@ -148,17 +148,26 @@ def summarise(scn: Scenario, seed: int, records: list[dict[str, Any]], wall: flo
     }
 
 
-def run_learning(scn: Scenario, *, seed: int, trials: int | None = None, out: Path | None = None,
-                 progress: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
-    """Run Algorithm 3.1 for ``trials`` learning iterations (default: the scenario's max_trials)."""
+def learn(scn: Scenario, *, seed: int, trials: int | None = None, out: Path | None = None,
+          progress: Callable[[str], None] = lambda s: None,
+          system_cls: type[SimulatedSystem] = SimulatedSystem) -> tuple[PilcoSession, SimulatedSystem, TrialLog]:
+    """Algorithm 3.1 for ``trials`` learning iterations (default: the scenario's max_trials),
+    seeded from ``seed``; returns the session, the simulated system and the trial log."""
     rng = np.random.default_rng(seed)
     session = PilcoSession(scn, rng=rng)
-    system = SimulatedSystem(scn, np.random.default_rng(rng.integers(2**63)))
+    system = system_cls(scn, np.random.default_rng(rng.integers(2**63)))
     log_ = TrialLog(progress, out, {"scenario": scn.name, "seed": seed})
-    start = time.perf_counter()
     initial_trials(session, system, log_, random=scn.learning.initial_random_trials)
     learning_iterations(session, system, log_, scn.learning.max_trials if trials is None else int(trials),
                         stop_when_solved=scn.learning.stop_when_solved)
+    return session, system, log_
+
+
+def run_learning(scn: Scenario, *, seed: int, trials: int | None = None, out: Path | None = None,
+                 progress: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
+    """Run Algorithm 3.1 (:func:`learn`) and summarise it for ``summary.json``."""
+    start = time.perf_counter()
+    _, _, log_ = learn(scn, seed=seed, trials=trials, out=out, progress=progress)
     return summarise(scn, seed, log_.records, time.perf_counter() - start)
 
 

@@ -29,6 +29,7 @@ import yaml
 
 from ros2_pilco.core.strict_config import INTERNAL, build, check, convert, frozen_mapping
 from ros2_pilco.core.strict_config import parse_cli, to_plain
+from ros2_pilco.core.trig import wrap_to_pi
 
 # parameter names as in ros2_pilco.core.noise: skew alpha (Eq. 6-5), Student-t degrees of
 # freedom nu (Eq. 6-7), salt & pepper location a (Eq. 6-10)
@@ -249,7 +250,7 @@ class SuccessSettings:
                 continue
             err = tail[:, i] - g
             if i in angle_idx:
-                err = (err + np.pi) % (2 * np.pi) - np.pi
+                err = wrap_to_pi(err)
             if np.any(np.abs(err) > tol):
                 return False
         return True

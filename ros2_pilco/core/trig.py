@@ -22,6 +22,11 @@ from ros2_pilco.core.backend import is_jax_array, xp_of
 from ros2_pilco.core.types import Array, Moments
 
 
+def wrap_to_pi(a: np.ndarray) -> np.ndarray:
+    """Angles (or angle differences) mapped to [-π, π)."""
+    return (np.asarray(a, dtype=float) + np.pi) % (2 * np.pi) - np.pi
+
+
 def check_gaussian(m: Array, s: Array) -> None:
     """Raise ``ValueError`` unless ``m`` is [D] and ``s`` is [D, D] (and finite, for NumPy).
 

@@ -37,7 +37,7 @@ from ros2_pilco.experiments.noise_study import BASE_SIGMA, EVAL_SEED, learned_co
 NAME = "apilco-vs-pilco"
 SIGMAS = tuple(round(0.01 * k, 2) for k in range(1, 11))
 QUICK_SIGMAS = (0.01, 0.03, 0.05, 0.1)  # PILCO evaluations (cheap)
-QUICK_APILCO_SIGMAS = (0.1,)  # A-PILCO relearning (each compiles a new policy search: σ̂ is baked in)
+QUICK_APILCO_SIGMAS = (0.1,)  # A-PILCO relearning (a full learning session per σ)
 CURVE_SIGMA = 0.04  # Fig. 7-7: the noise changes from 0.01² to 0.04²
 WARM_STARTS = (0, 1, 2)  # initialisation trials run with the old controller (Fig. 7-7)
 INIT_TRIALS = 2  # "The first two trials are initialization trials" (Fig. 7-7)
@@ -51,9 +51,7 @@ def _relearn(scn: Scenario, system: SimulatedSystem, session: PilcoSession, old:
     """``warm`` trials with the old controller as learned (its own σ_ε,π: with the new σ_ε,π
     a GP controller is a different function, Eq. (3-49)), ``random`` random trials, then learning."""
     log_ = TrialLog(progress, None, {"scenario": scn.name, "experiment": NAME})
-    for _ in range(warm):
-        log_.record(session, "warm", system.run(lambda y, t: old.action(y)))
-    initial_trials(session, system, log_, random=random)
+    initial_trials(session, system, log_, warm_start=warm, warm_policy=old, random=random)
     learning_iterations(session, system, log_, iterations)
     return log_.records
 

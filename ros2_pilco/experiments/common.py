@@ -31,12 +31,13 @@ import numpy as np
 from ros2_pilco.core.cost import point_cost
 from ros2_pilco.core.gp import GPHyper, GPPosterior
 from ros2_pilco.core.noise import NoiseSchedule
-from ros2_pilco.core.offline import SimulatedSystem, TrialLog, initial_trials, learning_iterations
-from ros2_pilco.core.offline import save_policy_and_model, versions
+from ros2_pilco.core import offline
+from ros2_pilco.core.offline import SimulatedSystem, save_policy_and_model, versions
 from ros2_pilco.core.persistence import load_artifact
 from ros2_pilco.core.pilco import PilcoSession, cost_spec, rollout_spec
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario
+from ros2_pilco.core.trig import wrap_to_pi
 
 log = logging.getLogger(__name__)
 
@@ -151,15 +152,10 @@ class RecordingSystem(SimulatedSystem):
 
 
 def learn(scn: Scenario, seed: int, progress: Progress) -> tuple[PilcoSession, list[dict], list[dict]]:
-    """Algorithm 3.1 with the scenario's budgets, seeded exactly like ``run_learning``;
+    """``offline.learn`` (seeded exactly like ``ros2-pilco learn``) keeping every trajectory;
     returns (session, trial records, trajectories [one per trial])."""
-    rng = np.random.default_rng(seed)
-    session = PilcoSession(scn, rng=rng)
-    system = RecordingSystem(scn, np.random.default_rng(rng.integers(2**63)))
-    log_ = TrialLog(progress, None, {"scenario": scn.name, "seed": seed})
-    initial_trials(session, system, log_, random=scn.learning.initial_random_trials)
-    learning_iterations(session, system, log_, scn.learning.max_trials)
-    return session, log_.records, system.trajectories
+    session, system, log_ = offline.learn(scn, seed=seed, progress=progress, system_cls=RecordingSystem)
+    return session, log_.records, system.trajectories  # type: ignore[attr-defined]
 
 
 def predicted_means(policy: Policy, model: GPPosterior, scn: Scenario) -> np.ndarray:
@@ -229,7 +225,7 @@ def wrap_angles(err: np.ndarray, angle_idx: Sequence[int]) -> np.ndarray:
         return err
     idx = list(angle_idx)
     out = np.array(err, dtype=float)
-    out[..., idx] = (out[..., idx] + np.pi) % (2 * np.pi) - np.pi
+    out[..., idx] = wrap_to_pi(out[..., idx])
     return out
 
 
