@@ -11,10 +11,11 @@ import os
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
-from launch.substitutions import LaunchConfiguration
+from launch.substitutions import EnvironmentVariable, LaunchConfiguration
 from launch_ros.actions import Node
 
 NODES = ("plant", "controller", "monitor", "learner")
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")  # as ros2_pilco/launcher.py
 
 
 def generate_launch_description():
@@ -24,7 +25,12 @@ def generate_launch_description():
         DeclareLaunchArgument("params_file", default_value=default_params, description="ROS 2 parameters YAML"),
         DeclareLaunchArgument("scenario", default_value="cartpole", description="scenario name or YAML path"),
         DeclareLaunchArgument("respawn", default_value="false", description="restart a node that dies"),
+        DeclareLaunchArgument("blas_threads", default_value="1",
+                              description="BLAS/OpenMP threads per node unless the environment sets them"),
     ]
+    # One BLAS thread per node unless the user's environment says otherwise: four node
+    # processes with a thread per core each oversubscribe a small machine.
+    blas_env = {v: EnvironmentVariable(v, default_value=LaunchConfiguration("blas_threads")) for v in BLAS_THREAD_VARS}
     nodes = [
         Node(
             package="ros2_pilco",
@@ -34,6 +40,7 @@ def generate_launch_description():
             parameters=[LaunchConfiguration("params_file"), {"scenario": LaunchConfiguration("scenario")}],
             respawn=LaunchConfiguration("respawn"),
             respawn_delay=1.0,
+            additional_env=blas_env,
             output="screen",
         )
         for name in NODES

@@ -122,7 +122,8 @@ def cmd_launch(args: argparse.Namespace) -> int:
         if node not in overrides or not key or not _:
             raise SystemExit(f"--param wants NODE:KEY=VALUE with NODE in {sorted(NODE_MODULES)}, got {item!r}")
         overrides[node][key] = value
-    specs = node_specs(args.nodes, namespace=args.namespace, params_file=params, overrides=overrides)
+    specs = node_specs(args.nodes, namespace=args.namespace, params_file=params, overrides=overrides,
+                       blas_threads=args.blas_threads)
     return Launcher(specs, respawn=args.respawn).run()
 
 
@@ -216,6 +217,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--lockstep-rate", type=float, default=50.0,
                     help="with --lockstep: at most this many plant steps per wall second (0: unlimited)")
     sp.add_argument("--param", action="append", metavar="NODE:KEY=VALUE", help="any node parameter (repeatable)")
+    sp.add_argument("--blas-threads", type=int, default=1,
+                    help="BLAS/OpenMP threads per node (OPENBLAS/OMP/MKL_NUM_THREADS, unless already set in the "
+                         "environment); 0: leave the environment alone")
     sp.set_defaults(func=cmd_launch)
 
     sp = sub.add_parser("echo", help="print messages of a topic (like `ros2 topic echo`)",

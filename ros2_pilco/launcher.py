@@ -29,6 +29,11 @@ NODE_MODULES = {
     "learner": "ros2_pilco.nodes.learner",
 }
 DEFAULT_PARAMS = Path(__file__).resolve().parent / "config" / "pilco.yaml"
+# Thread-pool variables of the BLAS/LAPACK builds numpy and scipy ship with. Four node
+# processes on a few cores each spawning one BLAS thread per core oversubscribe the CPU:
+# measured under load, a 300 x 300 Cholesky + solve took 24 ms with OpenBLAS's default
+# threads and 8 ms with one thread (n = 1000: 172 vs 163 ms).
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 @dataclass
@@ -37,6 +42,7 @@ class NodeSpec:
 
     name: str
     argv: list[str]
+    env: dict[str, str] = field(default_factory=dict)  # added to (and overriding) os.environ
 
 
 @dataclass
@@ -48,8 +54,15 @@ class _Running:
 
 
 def node_specs(nodes: Sequence[str], *, namespace: str, params_file: Path | None,
-               overrides: dict[str, dict[str, str]] | None = None) -> list[NodeSpec]:
-    """Build the command lines: `python -m <module> --ros-args -r __ns:=<ns> --params-file <f> -p k:=v`."""
+               overrides: dict[str, dict[str, str]] | None = None, blas_threads: int = 1) -> list[NodeSpec]:
+    """Build the command lines: `python -m <module> --ros-args -r __ns:=<ns> --params-file <f> -p k:=v`.
+
+    ``blas_threads`` > 0 caps each node's BLAS thread pool unless the caller's environment
+    already sets that variable; 0 leaves the environment alone.
+    """
+    if blas_threads < 0:
+        raise ValueError(f"blas_threads must be >= 0, got {blas_threads}")
+    env = {v: str(blas_threads) for v in BLAS_THREAD_VARS if blas_threads and v not in os.environ}
     specs = []
     for name in nodes:
         if name not in NODE_MODULES:
@@ -59,7 +72,7 @@ def node_specs(nodes: Sequence[str], *, namespace: str, params_file: Path | None
             argv += ["--params-file", str(params_file)]
         for key, value in (overrides or {}).get(name, {}).items():
             argv += ["-p", f"{key}:={value}"]
-        specs.append(NodeSpec(name, argv))
+        specs.append(NodeSpec(name, argv, dict(env)))
     return specs
 
 
@@ -93,7 +106,7 @@ class Launcher:
             self.out.flush()
 
     def _spawn(self, spec: NodeSpec, respawns: int = 0) -> None:
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **spec.env)
         proc = subprocess.Popen(spec.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, env=env, start_new_session=True)
         run = _Running(spec, proc, respawns)

@@ -97,3 +97,21 @@ def test_ros_launch_file_is_valid_and_names_installed_executables():
     setup = (ROOT / "setup.py").read_text()
     assert "launch/*.launch.py" in setup and "ros2_pilco/config/*.yaml" in setup
     assert '"config", "pilco.yaml"' in path.read_text()
+
+
+def test_launcher_caps_blas_threads_per_node_unless_the_environment_sets_them(monkeypatch):
+    import io
+    import sys
+
+    from ros2_pilco.launcher import Launcher, NodeSpec, node_specs
+
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")  # the user's own setting wins
+    spec = node_specs(["plant"], namespace="/pilco", params_file=None, blas_threads=1)[0]
+    assert spec.env.get("OPENBLAS_NUM_THREADS") == "1" and "OMP_NUM_THREADS" not in spec.env
+    assert node_specs(["plant"], namespace="/pilco", params_file=None, blas_threads=0)[0].env == {}
+    probe = "import os; print('threads', os.environ['OPENBLAS_NUM_THREADS'], os.environ['OMP_NUM_THREADS'])"
+    out = io.StringIO()
+    rc = Launcher([NodeSpec("probe", [sys.executable, "-c", probe], spec.env)], out=out).run()
+    assert rc == 1  # the probe exits, which the launcher reports as an unexpected exit
+    assert "[probe] threads 1 3" in out.getvalue(), out.getvalue()
