@@ -75,6 +75,10 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     module = importlib.import_module(f"ros2_pilco.experiments.{STUDY_MODULES[args.name]}")
     kwargs = dict(quick=args.quick, seeds=tuple(args.seeds or (0,)), scenario=args.scenario, overrides=overrides,
                   eval_trials=args.eval_trials, progress=lambda line: print(line, flush=True))
+    if args.relearn_sigmas:
+        if args.name != "apilco-vs-pilco":
+            raise SystemExit("--relearn-sigmas applies to apilco-vs-pilco only")
+        kwargs["relearn_sigmas"] = tuple(args.relearn_sigmas)
     s = module.run(args.name, out, **kwargs) if STUDY_MODULES[args.name] == "noise_study" else module.run(out, **kwargs)
     c = s["cache"]
     print(f"{args.name}: {c['computed']} units computed, {c['reused']} reused from the cache, "
@@ -186,6 +190,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="scenario override applied last to every learning run, e.g. learning.policy_iters=5")
     sp.add_argument("--eval-trials", type=int, default=None,
                     help="evaluation trials per noise setting (default: 100; 10 with --quick)")
+    sp.add_argument("--relearn-sigmas", type=float, nargs="+", default=None,
+                    help="apilco-vs-pilco: noise sigmas (of 0.01 ... 0.1) that get an A-PILCO relearning session, "
+                         "each a full learning session (default: all ten; PILCO is evaluated at all of them)")
     sp.set_defaults(func=cmd_experiment)
 
     sp = sub.add_parser("report", help="assemble experiment results into a Markdown + HTML report",

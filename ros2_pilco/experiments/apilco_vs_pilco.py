@@ -101,14 +101,24 @@ def _pool(units: list[dict[str, Any]]) -> dict[str, float]:
 
 def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario: str | None = None,
         overrides: dict[str, Any] | None = None, eval_trials: int | None = None,
-        progress: Progress = print, **_: Any) -> dict[str, Any]:
-    """Run (or resume) Figs. 7-6 and 7-7; writes apilco-vs-pilco.{json,csv} and two PNGs."""
+        relearn_sigmas: Sequence[float] | None = None, progress: Progress = print, **_: Any) -> dict[str, Any]:
+    """Run (or resume) Figs. 7-6 and 7-7; writes apilco-vs-pilco.{json,csv} and two PNGs.
+
+    ``relearn_sigmas``: the σ values that get an A-PILCO relearning session (each a full
+    learning session; default: all of the grid); PILCO is evaluated on the whole grid.
+    """
     start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     enable_compile_cache()
     trials = int(eval_trials or (10 if quick else 100))
     sigmas = QUICK_SIGMAS if quick else SIGMAS
     apilco_sigmas = QUICK_APILCO_SIGMAS if quick else SIGMAS
+    if relearn_sigmas:
+        on_grid = {float(v): next((g for g in sigmas if abs(g - float(v)) < 1e-9), None) for v in relearn_sigmas}
+        unknown = [v for v, g in on_grid.items() if g is None]
+        if unknown:
+            raise ValueError(f"relearn sigmas {unknown} are not on the grid {list(sigmas)}")
+        apilco_sigmas = tuple(g for g in on_grid.values() if g is not None)
     iterations = 1 if quick else RELEARN_ITERATIONS
     scn = learning_scenario(BASE_SIGMA, quick=quick, scenario=scenario, overrides=overrides)
     duration = QUICK_VARIANCE_TRIAL if quick else scn.apilco.variance_trial_duration

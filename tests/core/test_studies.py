@@ -193,3 +193,13 @@ def test_cartpole_code_paths_run_with_tiny_budgets(tmp_path):
     assert all(len(r["best"]["states_true"]) == 26 for r in cc["runs"])  # 2.5 s trials, H = 25
     nv = json.loads((out / "noise-variance.json").read_text())
     assert nv["scenario"] == "cartpole" and nv["settings"]["horizon"] == 40
+
+
+def test_relearn_sigmas_must_lie_on_the_grid_and_belong_to_apilco_vs_pilco(tmp_path, capsys):
+    assert cli_main(["experiment", "apilco-vs-pilco", "--out", str(tmp_path),
+                     "--relearn-sigmas", "0.04", "0.033"]) == 2
+    err = capsys.readouterr().err
+    assert "[0.033]" in err and "not on the grid" in err
+    with pytest.raises(SystemExit, match="apilco-vs-pilco only"):
+        cli_main(["experiment", "noise-variance", "--quick", "--out", str(tmp_path), "--relearn-sigmas", "0.04"])
+    assert not (tmp_path / "policies").exists()  # rejected before any learning

@@ -4,16 +4,18 @@
 data directory, with A-PILCO available (retrain with a variance trial, switched on by the
 test). The tests judge everything themselves from /pilco/ground_truth:
 
-1. PILCO (issue 4, runs in CI): some learning trial ends with the pole within 0.2 rad of
-   upright and the cart within 0.2 m of the centre over its last second, within
-   ``MAX_TRIALS`` = 15 learning trials (8 online runs needed 2-7).
-2. A-PILCO (issue 5, opt-in ``ROS2_PILCO_FLAGSHIP=1``): after 1, the plant's σ steps
-   0.01 -> 0.04. With the monitor's retrain off, the test measures the old policy under the
-   new noise (plant resets, H steps each); then it switches retrain on: the χ² rule is out
-   of bounds, the monitor calls the learner, which runs the variance trial (σ̂ ≈ 0.04),
-   relearns with σ_ε,π = σ̂ from the old policy, publishes new policies and operates again
-   with the best one. The same evaluation with that policy must give a lower mean cost than
-   the old one. Measured so far: it does not (see the test's docstring).
+1. PILCO (issue 4): some learning trial ends with the pole within 0.2 rad of upright and
+   the cart within 0.2 m of the centre over its last second, within ``MAX_TRIALS`` = 15
+   learning trials (9 online runs needed 2-8).
+2. A-PILCO (issue 5), in the same run: the plant's σ steps 0.01 -> 0.04. With the
+   monitor's retrain off, the test measures the old policy under the new noise (plant
+   resets, H steps each); then it switches retrain on: the χ² rule is out of bounds, the
+   monitor calls the learner, which runs the variance trial (σ̂ ≈ 0.04), relearns with
+   σ_ε,π = σ̂ from the old policy (one warm-start trial, ``RELEARN_TRIALS`` policy trials),
+   publishes new policies and operates again with the best one. The same evaluation with
+   that policy must give a lower mean cost than the old one.
+
+Both run as one slow-marked test in the suite (one learning session instead of two).
 """
 
 from __future__ import annotations
@@ -38,9 +40,12 @@ from tests.ros.node_helpers import NS, set_params
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TIMEOUT = float(os.environ.get("ROS2_PILCO_FLAGSHIP_TIMEOUT", 2700))
-EVAL_EPISODES = 4
+# Episodes per policy in the σ = 0.04 comparison: single 4 s trials there cost 10-35 for the
+# same policy (offline, 20-trial means of old vs relearned: 25.3 vs 11-21), so a few are not enough.
+EVAL_EPISODES = 12
 NEW_SIGMA = 0.04
-MAX_TRIALS = 15  # policy trials per session (the issue's bound); online runs needed 2-7, offline 3-4
+MAX_TRIALS = 15  # policy trials per session (the issue's bound); online runs needed 2-8, offline 3-4
+RELEARN_TRIALS = 4  # policy trials of the relearning session (after its warm-start trial)
 
 
 def episodes(truth: list[JointState], index: list[UInt64MultiArray], jm: conv.JointMap) -> dict[int, np.ndarray]:
@@ -123,21 +128,9 @@ def launch_and_learn(ros, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(int(TIMEOUT) + 300)
-def test_launched_system_learns_cartpole_swing_up(ros, tmp_path):
-    *_, launch, _, _ = launch_and_learn(ros, tmp_path)
-    assert launch.stop() == 0, launch.output()[-3000:]
-
-
-@pytest.mark.slow
 @pytest.mark.timeout(2 * int(TIMEOUT) + 300)
-@pytest.mark.skipif(os.environ.get("ROS2_PILCO_FLAGSHIP") != "1",
-                    reason="opt-in (ROS2_PILCO_FLAGSHIP=1): two online learning sessions, ~12-20 min, and the "
-                           "relearned policy has not yet beaten the old one at sigma 0.04 (issue 5)")
-def test_launched_system_adapts_to_a_noise_step(ros, tmp_path):
-    """Measured 2026-12-13 (one run): σ̂ = 0.0398; old policy at σ = 0.04: mean cost 8.67 over
-    4 episodes (it still swings up); relearned session (1 warm-start + 6 policy trials, fresh
-    data) trial costs 19.3 ... 12.5, its best policy 24.1 in evaluation: the assertion fails."""
+def test_launched_system_learns_the_swing_up_then_adapts_to_a_noise_step(ros, tmp_path):
+    """Issue 4 (learning) and issue 5 (A-PILCO) in one run, so the suite learns only once."""
     scn, jm, launch, topics, final = launch_and_learn(ros, tmp_path)
     truth, status, tracker, policies = topics["truth"], topics["status"], topics["tracker"], topics["policies"]
     old_session = final.session
@@ -149,6 +142,7 @@ def test_launched_system_adapts_to_a_noise_step(ros, tmp_path):
     wait_until(lambda: any(m.triggered for m in tracker.snapshot()[n_tracker:]), 60, "the chi-square rule to fire")
 
     # ---- A-PILCO: trigger -> variance trial -> relearn -> new policy ----------------------
+    assert all(r.successful for r in set_params(ros, "learner", max_trials=RELEARN_TRIALS))
     assert all(r.successful for r in set_params(ros, "monitor", **{"retrain.enabled": True}))
     status.wait_for(1, timeout=120, where=lambda m: m.session > old_session)
     new = status.wait_for(1, timeout=TIMEOUT, where=lambda m: m.session > old_session
