@@ -10,7 +10,8 @@ Phases on one simulated clock:
    the new σ (Eq. (7-5)), then a new learning session with σ_ε,π = σ̂ that starts
    from the policy at hand (``warm_start_trials`` trials with it instead of random
    input, Section 7-3) and fresh data;
-4. operate again with the new policy (tracker reset to the new σ_ε,π).
+4. operate again with the relearned policy chosen as the learner node does
+   (:func:`~ros2_pilco.core.pilco.handover_index`), tracker reset to the new σ_ε,π.
 
 The σ schedule's times are seconds from the start of the operation phase.
 """
@@ -25,7 +26,7 @@ import numpy as np
 
 from ros2_pilco.core.noise import NoiseSchedule
 from ros2_pilco.core.offline import SimulatedSystem, TrialLog, initial_trials, learning_iterations, versions
-from ros2_pilco.core.pilco import PilcoSession
+from ros2_pilco.core.pilco import PilcoSession, handover_index
 from ros2_pilco.core.residuals import normalised, one_step
 from ros2_pilco.core.scenario import Scenario
 from ros2_pilco.core.tracker import TrackerConfig, VarianceTracker, estimate_sigma
@@ -135,8 +136,11 @@ def run_adaptive(scn: Scenario, *, seed: int, schedule: str, learn_trials: int, 
         events.append({"event": "relearn_start", "t": system.clock - t_op, "sigma_pi": session.sigma_pi})
         initial_trials(session, system, log_, warm_start=warm, warm_policy=old_policy,
                        random=max(0, scn.learning.initial_random_trials - warm))
-        learning_iterations(session, system, log_, relearn_trials)
-        events.append({"event": "relearn_end", "t": system.clock - t_op})
+        tried = learning_iterations(session, system, log_, relearn_trials)
+        pick = handover_index([(ok, cost) for ok, cost, _ in tried])
+        if pick is not None:  # the learner node's rule: last solved, else lowest measured cost
+            session.policy = tried[pick][2]
+        events.append({"event": "relearn_end", "t": system.clock - t_op, "handover_trial": pick})
         tracker.reset(session.sigma_pi)
 
     report = None

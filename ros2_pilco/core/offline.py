@@ -122,14 +122,17 @@ def collect_random(session: PilcoSession, system: SimulatedSystem, n: int) -> tu
 
 
 def learning_iterations(session: PilcoSession, system: SimulatedSystem, log_: TrialLog, n_iter: int, *,
-                        stop_when_solved: bool = False) -> None:
-    """Algorithm 3.1 steps 2-4, ``n_iter`` times."""
+                        stop_when_solved: bool = False) -> list[tuple[bool, float, Policy]]:
+    """Algorithm 3.1 steps 2-4, ``n_iter`` times; returns (solved, total cost, policy) per trial."""
+    tried = []
     for _ in range(n_iter):
         m = session.train_model()
         p = session.optimise_policy()
         rec = log_.record(session, "policy", system.run(lambda y, t: session.policy.action(y)), m, p)
+        tried.append((bool(rec["solved"]), float(rec["total_cost"]), session.policy))
         if stop_when_solved and rec["solved"]:
             break
+    return tried
 
 
 def summarise(scn: Scenario, seed: int, records: list[dict[str, Any]], wall: float) -> dict[str, Any]:

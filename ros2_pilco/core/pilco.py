@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -84,6 +84,20 @@ def with_sigma_pi(policy: Policy, sigma_pi: float) -> Policy:
     if isinstance(params, controllers.GPControllerParams):
         params = params._replace(log_sn=np.full(np.shape(params.log_sn), np.log(sigma_pi)))
     return Policy(params, policy.layout, policy.u_max, sigma_pi=float(sigma_pi))
+
+
+def handover_index(trials: Sequence[tuple[bool, float]]) -> int | None:
+    """Which policy trial's policy goes into operation after a session: the last one that
+    solved the task, else the one with the lowest measured total cost (None: no trials).
+
+    ``trials``: (solved, total cost) of each policy trial, in order. Under heavy noise one
+    trial's cost says little (σ = 0.04: 10-35 for the same policy), so this rule is a
+    guard against handing over a clear failure, not a ranking.
+    """
+    solved = [i for i, (ok, _) in enumerate(trials) if ok]
+    if solved:
+        return solved[-1]
+    return min(range(len(trials)), key=lambda i: trials[i][1]) if trials else None
 
 
 # ------------------------------------------------------------------ the session

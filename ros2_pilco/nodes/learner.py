@@ -48,7 +48,7 @@ from ros2_pilco.core.dataset import Dataset
 from ros2_pilco.core.features import StateLayout
 from ros2_pilco.core.gp import GPPosterior
 from ros2_pilco.core.persistence import Journal, load_artifact, load_dataset, save_artifact, save_dataset
-from ros2_pilco.core.pilco import PilcoSession, with_sigma_pi
+from ros2_pilco.core.pilco import PilcoSession, handover_index, with_sigma_pi
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario, load_scenario
 from ros2_pilco.core.tracker import estimate_sigma
@@ -410,24 +410,22 @@ class LearnerNode(Node):
         n_done = sum(k in ("warm_start", "random") for k in kinds)
         for kind in plan[n_done:]:
             self._trial(session, sess, kind, start_policy if kind == "warm_start" else None)
-        # The policy handed over to operation: the last one whose trial was solved, else the one
-        # with the lowest measured trial cost (policy trials run by this process).
-        handover: tuple[bool, float, int, Policy] | None = None
+        # Policy trials run by this process: (solved, cost, trial id, policy) -> handover_index.
+        candidates: list[tuple[bool, float, int, Policy]] = []
         while sum(k == "policy" for k in self._kinds(sess)) < int(v["max_trials"]):
             self._learn(session, sess)
             tid = self.trial
             solved = self._trial(session, sess, "policy", sess.policy)
-            if handover is None or solved or (not handover[0] and self.costs[-1] < handover[1]):
-                handover = (solved, self.costs[-1], tid, sess.policy)
+            candidates.append((solved, self.costs[-1], tid, sess.policy))
             if solved and v["stop_when_solved"]:
                 break
         reason = "solved" if self.solved else "out of trials"
         final = sess.policy
-        if handover is not None and handover[3] is not sess.policy:
-            final = handover[3]
-            self.get_logger().info(f"session {session}: operating with the policy of trial {handover[2]} "
-                                   f"({'solved' if handover[0] else 'lowest cost'}, {handover[1]:.3f}), "
-                                   "not the last one")
+        pick = handover_index([(c[0], c[1]) for c in candidates])
+        if pick is not None and candidates[pick][3] is not sess.policy:
+            ok, cost, tid, final = candidates[pick]
+            self.get_logger().info(f"session {session}: operating with the policy of trial {tid} "
+                                   f"({'solved' if ok else 'lowest cost'}, {cost:.3f}), not the last one")
         self._save_policy(final, session, "final", sess.dataset.num_trials)
         self._event({"type": "session_end", "session": session, "solved": self.solved, "reason": reason})
         self.get_logger().info(f"session {session} ended ({reason}) after {self.trial} trials, "

@@ -39,3 +39,11 @@ def test_learn_rejects_bad_scenario_with_a_clear_error(tmp_path, capsys):
     bad.write_text("name: x\ndt: -1\n")
     assert cli_main(["learn", "--scenario", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "bad.yaml" in capsys.readouterr().err
+
+
+def test_handover_prefers_the_last_solved_trial_then_the_lowest_cost():
+    from ros2_pilco.core.pilco import handover_index
+
+    assert handover_index([]) is None
+    assert handover_index([(False, 30.0), (False, 12.0), (False, 20.0)]) == 1
+    assert handover_index([(True, 9.0), (False, 5.0), (True, 11.0), (False, 4.0)]) == 2
