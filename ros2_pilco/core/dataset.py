@@ -15,7 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ros2_pilco.core.features import StateLayout
-from ros2_pilco.core.trig import wrap_to_pi
+from ros2_pilco.core.trig import check_angle_idx, wrap_to_pi
 
 
 class Transitions(NamedTuple):
@@ -26,14 +26,6 @@ class Transitions(NamedTuple):
     y_next: np.ndarray  # [n, D] observed state one step later
     trial_id: np.ndarray  # [n] int64
     time: np.ndarray  # [n] float64, time stamp of y_prev within its trial (s)
-
-
-def _check_angle_idx(angle_idx: Sequence[int], d: int) -> tuple[int, ...]:
-    idx = tuple(int(i) for i in angle_idx)
-    if len(set(idx)) != len(idx) or any(not 0 <= i < d for i in idx):
-        raise ValueError(f"angle_idx {list(angle_idx)} must be unique state indices "
-                         f"in [0, {d - 1}]")
-    return idx
 
 
 def input_dim(state_dim: int, control_dim: int, num_angles: int) -> int:
@@ -50,7 +42,7 @@ def gp_inputs(states: np.ndarray, actions: np.ndarray, angle_idx: Sequence[int] 
     x, u = np.asarray(states, dtype=float), np.asarray(actions, dtype=float)
     if x.ndim != 2 or u.ndim != 2 or x.shape[0] != u.shape[0]:
         raise ValueError(f"states [n, D] and actions [n, F] must share n; got {x.shape}, {u.shape}")
-    idx = _check_angle_idx(angle_idx, x.shape[1])
+    idx = check_angle_idx(angle_idx, x.shape[1])
     return StateLayout(x.shape[1], idx).gp_inputs(x, u)  # the one definition of the layout
 
 
@@ -200,7 +192,7 @@ class Dataset:
         the observed angles are themselves wrapped (the plants here report them unwrapped).
         """
         tr = self.transitions()
-        idx = _check_angle_idx(angle_idx, self.state_dim)
+        idx = check_angle_idx(angle_idx, self.state_dim)
         x = gp_inputs(tr.y_prev, tr.u, idx)
         y = tr.y_next - tr.y_prev
         if wrap_angle_increments and idx:

@@ -160,7 +160,7 @@ def test_other_validation_errors() -> None:
     with pytest.raises(ValueError, match="t must be finite"):
         ds.append_transition(np.zeros(2), np.zeros(1), np.zeros(2), trial_id=0, t=float("nan"))
     for bad in ((2,), (0, 0), (-1,)):
-        with pytest.raises(ValueError, match="angle_idx"):
+        with pytest.raises(ValueError, match="angle indices"):
             ds.training_data(bad)
     with pytest.raises(ValueError, match="dt must be"):
         Dataset(2, 1, dt=0.0)
