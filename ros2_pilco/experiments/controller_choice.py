@@ -16,9 +16,11 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ros2_pilco.core.plants import make_plant
 from ros2_pilco.core.scenario import load_scenario
 from ros2_pilco.experiments.common import QUICK_LEARNING, Progress, ResultCache, digest, enable_compile_cache
 from ros2_pilco.experiments.common import learn, scenario_with, summary_header, write_csv, write_json
+from ros2_pilco.experiments.cost_bound import open_loop_optimum
 
 NAME = "controller-choice"
 CONTROLLERS = ("rbf", "gp")
@@ -78,6 +80,22 @@ def _run_one(case: Case, controller: str, seed: int, quick: bool, overrides: dic
             "best": {k: np.asarray(t[k]).tolist() for k in ("times", "states_true", "observations", "actions")}}
 
 
+def _bounds(cases: Sequence[Case], quick: bool, overrides: dict[str, Any]) -> dict[str, dict[str, float]]:
+    """Per linear-plant case: the open-loop optimum of the total cost from x_0 = mu_0 under the
+    case's cost and under the same cost on the position states only (velocity weights 0)."""
+    out = {}
+    for c in cases:
+        scn = scenario_with(load_scenario(c.scenario), c.overrides(), QUICK_LEARNING if quick else {}, overrides)
+        full = open_loop_optimum(scn)
+        if full is None or scn.cost.weights is None:  # non-linear plant
+            continue
+        positions = make_plant(scn.plant.name, **scn.plant.params).joint_position_idx
+        position_only = [w if i in positions else 0.0 for i, w in enumerate(scn.cost.weights)]
+        pos = open_loop_optimum(scn.with_overrides({"cost.weights": position_only}))
+        out[c.name] = {"cost": full[0], "position_cost": pos[0] if pos is not None else float("nan")}
+    return out
+
+
 def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario: str | None = None,
         overrides: dict[str, Any] | None = None, progress: Progress = print, **_: Any) -> dict[str, Any]:
     """Run (or resume) the study; writes controller-choice.{json,csv} and one PNG per case."""
@@ -98,13 +116,17 @@ def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario
     for c in cases:
         progress(f"{c.name}: best total cost (mean over seeds) RBF {best[c.name]['rbf']:.3f}, "
                  f"GP {best[c.name]['gp']:.3f}")
+    bounds = _bounds(cases, quick, overrides)
+    for name, b in bounds.items():
+        progress(f"{name}: open-loop optimum from x0 = mu0: {b['cost']:.3f} (cost on positions only: "
+                 f"{b['position_cost']:.3f})")
     scn0 = load_scenario(cases[0].scenario)
     summary = summary_header(NAME, quick, seeds, scn0, cache, start, {
         "cases": [asdict(c) for c in cases], "controllers": list(CONTROLLERS),
         "quick_learning": QUICK_LEARNING if quick else None, "overrides": overrides,
         "learning_trials": {c.name: next(r for r in runs if r["case"] == c.name)["kinds"].count("policy")
                             for c in cases}})
-    summary.update(best_costs=best, runs=runs)
+    summary.update(best_costs=best, runs=runs, open_loop_optimum=bounds)
     write_json(out / f"{NAME}.json", summary)
     write_csv(out / f"{NAME}.csv", ("case", "controller", "seed", "trial", "kind", "total_cost", "solved"),
               ((r["case"], r["controller"], r["seed"], i, k, c, int(s))

@@ -28,6 +28,8 @@ THESIS: dict[str, dict[str, Any]] = {
         "best total cost, cart-pole, 10 basis, GP": 6.65,
         "best total cost, cart-pole, 50 basis, RBF": "no solution found",
         "best total cost, cart-pole, 50 basis, GP": "solved (local minimum: one extra swing)",
+        "second order: lowest total cost any input reaches from x0 = mu0 (open loop)": "not given",
+        "... the same with the cost on the position only": "not given",
     },
     "noise-variance": {  # Section 6-1 / 6-1-1, Fig. 6-2b (cart-pole, 100 trials of 4 s)
         "reference trials at N(0, 0.01²), σ_ε,π = 0.01 controller": 6.92,
@@ -119,7 +121,11 @@ OURS: dict[str, dict[str, Callable[[dict], Any]]] = {
     "controller-choice": {f"best total cost, {label}, {n} basis, {c.upper()}": _choice(case, c)
                           for case, label, n in (("second_order-5", "second order", 5),
                                                  ("cartpole-10", "cart-pole", 10), ("cartpole-50", "cart-pole", 50))
-                          for c in ("rbf", "gp")},
+                          for c in ("rbf", "gp")}
+    | {"second order: lowest total cost any input reaches from x0 = mu0 (open loop)":
+       lambda s: s.get("open_loop_optimum", {}).get("second_order-5", {}).get("cost"),
+       "... the same with the cost on the position only":
+       lambda s: s.get("open_loop_optimum", {}).get("second_order-5", {}).get("position_cost")},
     "noise-variance": {
         "reference trials at N(0, 0.01²), σ_ε,π = 0.01 controller": lambda s: s.get("reference", {}).get("mean"),
         "σ_ε,π = 0.01 controller at σ = 0.01": lambda s: _cost(s, 0.01, 0.01),

@@ -109,6 +109,8 @@ def test_controller_choice_records_trials_and_the_best_trial(tmp_path):
         # Eq. (3-70) by hand: target [1, 0] (Eq. 4-6), width 1/4, summed over t = 1..H
         naive = sum(1 - math.exp(-0.5 * ((a - 1) ** 2 + b**2) / 0.25**2) for a, b in x[1:])
         assert r["best_cost"] == pytest.approx(naive, rel=1e-12)
+    bound = s["open_loop_optimum"]["second_order-5"]  # the reference for the thesis's 3.43 / 3.28
+    assert 0 < bound["position_cost"] < bound["cost"] < min(r["best_cost"] for r in s["runs"])
 
 
 def test_report_shows_every_figure_and_the_thesis_numbers(noise_dir, tmp_path):
@@ -203,3 +205,26 @@ def test_relearn_sigmas_must_lie_on_the_grid_and_belong_to_apilco_vs_pilco(tmp_p
     with pytest.raises(SystemExit, match="apilco-vs-pilco only"):
         cli_main(["experiment", "noise-variance", "--quick", "--out", str(tmp_path), "--relearn-sigmas", "0.04"])
     assert not (tmp_path / "policies").exists()  # rejected before any learning
+
+
+def test_open_loop_optimum_is_attained_on_the_simulated_plant_and_needs_a_linear_plant():
+    from ros2_pilco.core.noise import make_noise
+    from ros2_pilco.core.pilco import cost_spec
+    from ros2_pilco.core.plants import make_plant, rollout_trial
+    from ros2_pilco.core.scenario import load_scenario
+    from ros2_pilco.core.cost import point_cost
+    from ros2_pilco.experiments.cost_bound import open_loop_optimum
+
+    scn = load_scenario("second_order")
+    best, u = open_loop_optimum(scn, restarts=3)
+    # the inputs, replayed through the ODE solver (zero-order hold), give the same total cost
+    plant = make_plant(scn.plant.name, **scn.plant.params)
+    traj = rollout_trial(plant, lambda y, t: u[int(round(t / scn.dt))], scn.initial_state.mu0, scn.horizon, scn.dt,
+                         make_noise("gaussian", 0.0), np.random.default_rng(0))
+    assert float(point_cost(cost_spec(scn), traj["states_true"][1:]).sum()) == pytest.approx(best, abs=1e-4)
+    assert np.all(np.abs(u) <= scn.controller.u_max + 1e-12)
+    # better than simply holding u = 1, the input of the target steady state
+    hold = rollout_trial(plant, lambda y, t: np.ones(1), scn.initial_state.mu0, scn.horizon, scn.dt,
+                         make_noise("gaussian", 0.0), np.random.default_rng(0))
+    assert best < float(point_cost(cost_spec(scn), hold["states_true"][1:]).sum())
+    assert open_loop_optimum(load_scenario("cartpole")) is None

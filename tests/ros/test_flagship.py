@@ -135,6 +135,15 @@ def test_launched_system_learns_the_swing_up_then_adapts_to_a_noise_step(ros, tm
     truth, status, tracker, policies = topics["truth"], topics["status"], topics["tracker"], topics["policies"]
     old_session = final.session
 
+    # ---- the learned policy at the learning noise; the χ² rule's false triggers there ------
+    n_tracker = len(tracker)
+    at_learned_noise = evaluate(ros, truth, scn, jm, EVAL_EPISODES)
+    steady = [m for m in tracker.snapshot()[n_tracker:] if m.ready and m.model_ready]
+    false_rate = float(np.mean([m.triggered for m in steady]))
+    print(f"old policy at sigma {scn.noise.std}: mean cost {np.mean(at_learned_noise):.2f}; chi-square rule "
+          f"fired on {false_rate:.2%} of {len(steady)} tracker samples at constant noise")
+    assert len(steady) > EVAL_EPISODES * scn.horizon // 2
+
     # ---- σ steps 0.01 -> 0.04: the old policy under the new noise -----------------------
     assert all(r.successful for r in set_params(ros, "plant", **{"noise.std": NEW_SIGMA}))
     old = evaluate(ros, truth, scn, jm, EVAL_EPISODES)
