@@ -69,7 +69,8 @@
     scenario: cartpole            # scenario name or YAML path (read-only)
     data_dir: ~/.ros/ros2_pilco/data  # journal + trial/policy/model artefacts; same dir = resume (read-only)
     auto_start: true              # learn at start-up if nothing was learned yet; resume an unfinished session
-    stop_when_solved: true        # end a session at the first solved policy trial
+    stop_when_solved: true        # end a session at the first solved policy trial; a relearning session
+                                  # also needs a cost no higher than the old policy's warm-start trials
     plant_reset_service: plant/reset   # std_srvs/Trigger service resetting the plant (relative name)
     controller_node: controller   # node whose 'mode' parameter is set per trial (relative name)
     service_timeout: 10.0         # s to wait for a service / parameter answer

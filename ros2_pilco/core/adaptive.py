@@ -26,7 +26,7 @@ import numpy as np
 
 from ros2_pilco.core.noise import NoiseSchedule
 from ros2_pilco.core.offline import SimulatedSystem, TrialLog, initial_trials, learning_iterations, versions
-from ros2_pilco.core.pilco import PilcoSession, handover_index
+from ros2_pilco.core.pilco import PilcoSession, handover_index, relearn_success
 from ros2_pilco.core.residuals import normalised, one_step
 from ros2_pilco.core.scenario import Scenario
 from ros2_pilco.core.tracker import TrackerConfig, VarianceTracker, estimate_sigma
@@ -134,10 +134,12 @@ def run_adaptive(scn: Scenario, *, seed: int, schedule: str, learn_trials: int, 
         session = PilcoSession(scn, rng=rng, sigma_pi=vt["sigma_hat"], policy=old.policy)
         session.hyper = old.hyper  # warm start of the GP hyper-parameters
         events.append({"event": "relearn_start", "t": system.clock - t_op, "sigma_pi": session.sigma_pi})
+        n_before = len(log_.records)
         initial_trials(session, system, log_, warm_start=warm, warm_policy=old_policy,
                        random=max(0, scn.learning.initial_random_trials - warm))
+        old_costs = [r["total_cost"] for r in log_.records[n_before:] if r["kind"] == "warm"]
         tried = learning_iterations(session, system, log_, relearn_trials)
-        pick = handover_index([(ok, cost) for ok, cost, _ in tried])
+        pick = handover_index([(relearn_success(ok, cost, old_costs), cost) for ok, cost, _ in tried])
         if pick is not None:  # the learner node's rule: last solved, else lowest measured cost
             session.policy = tried[pick][2]
         events.append({"event": "relearn_end", "t": system.clock - t_op, "handover_trial": pick})

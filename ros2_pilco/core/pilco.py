@@ -100,6 +100,13 @@ def handover_index(trials: Sequence[tuple[bool, float]]) -> int | None:
     return min(range(len(trials)), key=lambda i: trials[i][1]) if trials else None
 
 
+def relearn_success(solved: bool, cost: float, old_costs: Sequence[float]) -> bool:
+    """Whether a policy trial of a relearning session (Section 7-3) counts as a success: it
+    solved the task at no more than the mean cost of the old policy's warm-start trials under
+    the same (new) noise. Without warm-start trials this is just ``solved``."""
+    return bool(solved) and (not old_costs or float(cost) <= float(np.mean(old_costs)))
+
+
 # ------------------------------------------------------------------ the session
 class PilcoSession:
     """Data, model and policy of one learning session, and the two learning steps."""

@@ -27,7 +27,7 @@ import numpy as np
 from ros2_pilco.core.adaptive import variance_trial
 from ros2_pilco.core.noise import NoiseSchedule
 from ros2_pilco.core.offline import SimulatedSystem, TrialLog, initial_trials, learning_iterations
-from ros2_pilco.core.pilco import PilcoSession, handover_index
+from ros2_pilco.core.pilco import PilcoSession, handover_index, relearn_success
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario
 from ros2_pilco.experiments.common import QUICK_LEARNING, Learned, Progress, ResultCache, enable_compile_cache
@@ -42,7 +42,7 @@ CURVE_SIGMA = 0.04  # Fig. 7-7: the noise changes from 0.01² to 0.04²
 WARM_STARTS = (0, 1, 2)  # initialisation trials run with the old controller (Fig. 7-7)
 INIT_TRIALS = 2  # "The first two trials are initialization trials" (Fig. 7-7)
 RELEARN_ITERATIONS = 8
-PROCEDURE = 3  # in every cache key: bump when a change alters the results
+PROCEDURE = 4  # in every cache key: bump when a change alters the results
 QUICK_VARIANCE_TRIAL = 10.0  # s of zero input in quick mode (full: the scenario's 50 s)
 
 
@@ -50,11 +50,13 @@ def _relearn(scn: Scenario, system: SimulatedSystem, session: PilcoSession, old:
              iterations: int, progress: Progress) -> list[dict[str, Any]]:
     """``warm`` trials with the old controller as learned (its own σ_ε,π: with the new σ_ε,π
     a GP controller is a different function, Eq. (3-49)), ``random`` random trials, then learning;
-    the session ends with the policy the learner node would hand over (``handover_index``)."""
+    the session ends with the policy the learner node would hand over (``handover_index`` with
+    ``relearn_success``)."""
     log_ = TrialLog(progress, None, {"scenario": scn.name, "experiment": NAME})
     initial_trials(session, system, log_, warm_start=warm, warm_policy=old, random=random)
+    old_costs = [r["total_cost"] for r in log_.records if r["kind"] == "warm"]
     tried = learning_iterations(session, system, log_, iterations)
-    pick = handover_index([(ok, cost) for ok, cost, _ in tried])
+    pick = handover_index([(relearn_success(ok, cost, old_costs), cost) for ok, cost, _ in tried])
     if pick is not None:
         session.policy = tried[pick][2]
     return log_.records

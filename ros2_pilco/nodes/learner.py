@@ -14,9 +14,10 @@ node keeps spinning (MultiThreadedExecutor): [variance trial (zero input, Eq. (7
 initial trials (``warm_start`` with the current policy, then ``random``) -> repeat {train
 model, optimise policy (``core.pilco.PilcoSession``), publish ``model`` and ``policy``
 (transient local), policy trial} until a trial is solved (scenario criterion on the
-observed states) or ``max_trials`` policy trials are done; then the controller stays in
-policy mode with the session's last solved policy (else its lowest-cost one) and the learner
-keeps recording. A trial = set the controller's ``mode``
+observed states; in a relearning session also at no more than the old policy's warm-start
+cost, ``core.pilco.relearn_success``) or ``max_trials`` policy trials are done; then the
+controller stays in policy mode with the session's policy chosen by
+``core.pilco.handover_index`` and the learner keeps recording. A trial = set the controller's ``mode``
 (SetParameters), reset the plant (``plant/reset``), collect H steps from the stream.
 ``~/retrain`` (ros2_pilco_msgs/Retrain) starts a new session; while one runs it answers
 ``accepted=False`` with a busy message. Progress goes to ``~/status`` and one log line per
@@ -48,7 +49,7 @@ from ros2_pilco.core.dataset import Dataset
 from ros2_pilco.core.features import StateLayout
 from ros2_pilco.core.gp import GPPosterior
 from ros2_pilco.core.persistence import Journal, load_artifact, load_dataset, save_artifact, save_dataset
-from ros2_pilco.core.pilco import PilcoSession, handover_index, with_sigma_pi
+from ros2_pilco.core.pilco import PilcoSession, handover_index, relearn_success, with_sigma_pi
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario, load_scenario
 from ros2_pilco.core.tracker import estimate_sigma
@@ -187,7 +188,8 @@ class LearnerNode(Node):
             ParamSpec("max_trials", int(ln.max_trials), "policy trials per session (Algorithm 3.1)", 0, 10000),
             ParamSpec("initial_trials", int(ln.initial_random_trials), "trials before the first model "
                       "(random input, or the current policy for warm-start trials)", 1, 1000),
-            ParamSpec("stop_when_solved", True, "end the session at the first solved policy trial"),
+            ParamSpec("stop_when_solved", True, "end the session at the first solved policy trial (relearning: "
+                      "solved at no more than the old policy's warm-start cost)"),
             ParamSpec("sigma_pi", float(scn.controller.noise_std), "sigma_eps,pi of the first session (Eq. 3-49)",
                       1e-9, 100.0),
             ParamSpec("seed", int(scn.seed), "seed of the learning sessions (with the session number)", 0,
@@ -410,14 +412,22 @@ class LearnerNode(Node):
         n_done = sum(k in ("warm_start", "random") for k in kinds)
         for kind in plan[n_done:]:
             self._trial(session, sess, kind, start_policy if kind == "warm_start" else None)
-        # Policy trials run by this process: (solved, cost, trial id, policy) -> handover_index.
+        # The old policy's measured cost under the current noise (its warm-start trials): a
+        # relearned policy must solve the task at no more than that (relearn_success).
+        old_costs = [c for k, c in zip(self._kinds(sess), self.costs) if k == "warm_start"]
+        # Policy trials run by this process: (success, cost, trial id, policy) -> handover_index.
         candidates: list[tuple[bool, float, int, Policy]] = []
         while sum(k == "policy" for k in self._kinds(sess)) < int(v["max_trials"]):
             self._learn(session, sess)
             tid = self.trial
             solved = self._trial(session, sess, "policy", sess.policy)
-            candidates.append((solved, self.costs[-1], tid, sess.policy))
-            if solved and v["stop_when_solved"]:
+            ok = relearn_success(solved, self.costs[-1], old_costs)
+            if solved and not ok:
+                self.get_logger().info(f"session {session} trial {tid}: solved, but its cost {self.costs[-1]:.3f} "
+                                       f"is above the old policy's {np.mean(old_costs):.3f} under this noise; "
+                                       "learning on")
+            candidates.append((ok, self.costs[-1], tid, sess.policy))
+            if ok and v["stop_when_solved"]:
                 break
         reason = "solved" if self.solved else "out of trials"
         final = sess.policy

@@ -47,3 +47,11 @@ def test_handover_prefers_the_last_solved_trial_then_the_lowest_cost():
     assert handover_index([]) is None
     assert handover_index([(False, 30.0), (False, 12.0), (False, 20.0)]) == 1
     assert handover_index([(True, 9.0), (False, 5.0), (True, 11.0), (False, 4.0)]) == 2
+
+
+def test_a_relearned_policy_succeeds_only_at_no_more_than_the_old_policys_cost():
+    from ros2_pilco.core.pilco import relearn_success
+
+    assert relearn_success(True, 14.0, [15.0, 16.0]) and not relearn_success(True, 16.0, [15.0, 16.0])
+    assert not relearn_success(False, 1.0, [15.0])
+    assert relearn_success(True, 40.0, [])  # no warm-start trials: solved is enough

@@ -11,7 +11,8 @@ test). The tests judge everything themselves from /pilco/ground_truth:
    monitor's retrain off, the test measures the old policy under the new noise (plant
    resets, H steps each); then it switches retrain on: the χ² rule is out of bounds, the
    monitor calls the learner, which runs the variance trial (σ̂ ≈ 0.04), relearns with
-   σ_ε,π = σ̂ from the old policy (one warm-start trial, ``RELEARN_TRIALS`` policy trials),
+   σ_ε,π = σ̂ from the old policy (two warm-start trials, then policy trials until one solves
+   the task at no more than the old policy's warm-start cost, at most ``RELEARN_TRIALS``),
    publishes new policies and operates again with the best one. The same evaluation with
    that policy must give a lower mean cost than the old one.
 
@@ -45,7 +46,7 @@ TIMEOUT = float(os.environ.get("ROS2_PILCO_FLAGSHIP_TIMEOUT", 2700))
 EVAL_EPISODES = 12
 NEW_SIGMA = 0.04
 MAX_TRIALS = 15  # policy trials per session (the bound); online runs needed 2-8, offline 3-4
-RELEARN_TRIALS = 4  # policy trials of the relearning session (after its warm-start trial)
+RELEARN_TRIALS = 8  # at most this many policy trials in the relearning session (after two warm-start trials)
 
 
 def episodes(truth: list[JointState], index: list[UInt64MultiArray], jm: conv.JointMap) -> dict[int, np.ndarray]:
