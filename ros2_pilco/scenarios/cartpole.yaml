@@ -81,6 +81,6 @@ apilco:                       # chapter 7
                               # or any, or k_of_n with k: 2
   consecutive: 1              # ... on this many samples in a row (M > 1 limits false triggers)
   variance_trial_duration: 50.0  # s of zero input to re-estimate the variance (section 7-1)
-  warm_start_trials: 2        # initial trials run with the old controller (section 7-3); two: more
-                              # varied data and more stable relearning (Fig. 7-7), and a better
+  warm_start_trials: 1        # initial trials run with the old controller (section 7-3); two give
+                              # more varied data, steadier relearning (Fig. 7-7) and a better
                               # measure of the old policy under the new noise (relearn_success)

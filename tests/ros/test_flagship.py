@@ -106,6 +106,7 @@ def launch_and_learn(ros, tmp_path):
                        "--data-dir", str(tmp_path / "data"),
                        "--param", "monitor:retrain.enabled=false", "--param", "monitor:retrain.variance_trial=true",
                        "--param", "learner:variance_trial_duration=30.0",
+                       "--param", "monitor:retrain.warm_start_trials=2",
                        "--param", f"learner:max_trials={MAX_TRIALS}")
     for node in ("plant", "controller", "monitor", "learner"):
         ros.wait_for_node(node, timeout=60)
