@@ -141,9 +141,12 @@ def test_launched_system_learns_the_swing_up_then_adapts_to_a_noise_step(ros, tm
     n_tracker = len(tracker)
     at_learned_noise = evaluate(ros, truth, scn, jm, EVAL_EPISODES)
     steady = [m for m in tracker.snapshot()[n_tracker:] if m.ready and m.model_ready]
-    false_rate = float(np.mean([m.triggered for m in steady]))
+    fired = np.array([m.triggered for m in steady], dtype=int)
+    runs = np.diff(np.flatnonzero(np.diff(np.concatenate([[0], fired, [0]]))))[::2]  # lengths of firing runs
     print(f"old policy at sigma {scn.noise.std}: mean cost {np.mean(at_learned_noise):.2f}; chi-square rule "
-          f"fired on {false_rate:.2%} of {len(steady)} tracker samples at constant noise")
+          f"fired on {fired.mean():.2%} of {len(steady)} tracker samples at constant noise, longest run "
+          f"{runs.max(initial=0)} samples ({np.sum(runs >= scn.apilco.window)} runs >= the monitor's "
+          f"settle_samples = {scn.apilco.window}, which would call retrain)")
     assert len(steady) > EVAL_EPISODES * scn.horizon // 2
 
     # ---- σ steps 0.01 -> 0.04: the old policy under the new noise -----------------------
