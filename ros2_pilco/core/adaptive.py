@@ -25,8 +25,9 @@ from typing import Any, Callable
 import numpy as np
 
 from ros2_pilco.core.noise import NoiseSchedule
-from ros2_pilco.core.offline import SimulatedSystem, TrialLog, initial_trials, learning_iterations, versions
-from ros2_pilco.core.pilco import PilcoSession, handover_index, relearn_success
+from ros2_pilco.core.offline import SimulatedSystem, TrialLog, initial_trials, learning_iterations
+from ros2_pilco.core.offline import relearning_iterations, versions
+from ros2_pilco.core.pilco import PilcoSession
 from ros2_pilco.core.residuals import normalised, one_step
 from ros2_pilco.core.scenario import Scenario
 from ros2_pilco.core.tracker import TrackerConfig, VarianceTracker, estimate_sigma
@@ -138,10 +139,7 @@ def run_adaptive(scn: Scenario, *, seed: int, schedule: str, learn_trials: int, 
         initial_trials(session, system, log_, warm_start=warm, warm_policy=old_policy,
                        random=max(0, scn.learning.initial_random_trials - warm))
         old_costs = [r["total_cost"] for r in log_.records[n_before:] if r["kind"] == "warm"]
-        tried = learning_iterations(session, system, log_, relearn_trials)
-        pick = handover_index([(relearn_success(ok, cost, old_costs), cost) for ok, cost, _ in tried])
-        if pick is not None:  # the learner node's rule: last solved, else lowest measured cost
-            session.policy = tried[pick][2]
+        pick = relearning_iterations(session, system, log_, relearn_trials, old_costs)
         events.append({"event": "relearn_end", "t": system.clock - t_op, "handover_trial": pick})
         tracker.reset(session.sigma_pi)
 

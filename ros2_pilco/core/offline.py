@@ -12,13 +12,13 @@ from __future__ import annotations
 import logging
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from ros2_pilco import __version__
 from ros2_pilco.core.persistence import save_artifact, save_dataset
-from ros2_pilco.core.pilco import PilcoSession, measurement_noise
+from ros2_pilco.core.pilco import PilcoSession, handover_index, measurement_noise, relearn_success
 from ros2_pilco.core.plants import make_plant, rollout_trial
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario
@@ -133,6 +133,18 @@ def learning_iterations(session: PilcoSession, system: SimulatedSystem, log_: Tr
         if stop_when_solved and rec["solved"]:
             break
     return tried
+
+
+def relearning_iterations(session: PilcoSession, system: SimulatedSystem, log_: TrialLog, n_iter: int,
+                          old_costs: Sequence[float]) -> int | None:
+    """Learning iterations of a relearning session (Section 7-3), ending with the policy the
+    learner node hands over: ``handover_index`` with ``relearn_success`` against the old
+    policy's warm-start costs ``old_costs``. Returns that iteration's index (None: none run)."""
+    tried = learning_iterations(session, system, log_, n_iter)
+    pick = handover_index([(relearn_success(ok, cost, old_costs), cost) for ok, cost, _ in tried])
+    if pick is not None:
+        session.policy = tried[pick][2]
+    return pick
 
 
 def summarise(scn: Scenario, seed: int, records: list[dict[str, Any]], wall: float) -> dict[str, Any]:

@@ -26,8 +26,8 @@ import numpy as np
 
 from ros2_pilco.core.adaptive import variance_trial
 from ros2_pilco.core.noise import NoiseSchedule
-from ros2_pilco.core.offline import SimulatedSystem, TrialLog, initial_trials, learning_iterations
-from ros2_pilco.core.pilco import PilcoSession, handover_index, relearn_success
+from ros2_pilco.core.offline import SimulatedSystem, TrialLog, initial_trials, relearning_iterations
+from ros2_pilco.core.pilco import PilcoSession
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario
 from ros2_pilco.experiments.common import QUICK_LEARNING, Learned, Progress, ResultCache, enable_compile_cache
@@ -50,15 +50,11 @@ def _relearn(scn: Scenario, system: SimulatedSystem, session: PilcoSession, old:
              iterations: int, progress: Progress) -> list[dict[str, Any]]:
     """``warm`` trials with the old controller as learned (its own σ_ε,π: with the new σ_ε,π
     a GP controller is a different function, Eq. (3-49)), ``random`` random trials, then learning;
-    the session ends with the policy the learner node would hand over (``handover_index`` with
-    ``relearn_success``)."""
+    the session ends with the policy the learner node would hand over (``relearning_iterations``)."""
     log_ = TrialLog(progress, None, {"scenario": scn.name, "experiment": NAME})
     initial_trials(session, system, log_, warm_start=warm, warm_policy=old, random=random)
     old_costs = [r["total_cost"] for r in log_.records if r["kind"] == "warm"]
-    tried = learning_iterations(session, system, log_, iterations)
-    pick = handover_index([(relearn_success(ok, cost, old_costs), cost) for ok, cost, _ in tried])
-    if pick is not None:
-        session.policy = tried[pick][2]
+    relearning_iterations(session, system, log_, iterations, old_costs)
     return log_.records
 
 
