@@ -62,6 +62,43 @@ def _value_and_grad_fn(kind: type, spec: RolloutSpec) -> Callable:
     return jax.jit(jax.value_and_grad(objective))
 
 
+def _memory_maps() -> tuple[int, int] | None:
+    """(memory mappings of this process, the kernel's vm.max_map_count); None off Linux."""
+    try:
+        with open("/proc/self/maps") as f:
+            used = sum(1 for _ in f)
+        with open("/proc/sys/vm/max_map_count") as f:
+            return used, int(f.read())
+    except (OSError, ValueError):
+        return None
+
+
+def release_compiled_if_crowded(fraction: float = 0.6) -> bool:
+    """Drop every compiled rollout when this process uses over ``fraction`` of its allowed
+    memory mappings; returns whether it did.
+
+    XLA's CPU JIT keeps each compiled executable in ~1,500 mappings (measured: one cart-pole
+    rollout, H = 40), and JAX keeps every executable it ever compiled. A process that learns
+    many differently shaped problems (an experiment with many learning runs) reached the
+    default limit of 65,530 and aborted with "LLVM ERROR: Unable to allocate section memory".
+    Recompiling costs seconds; the abort loses the run.
+    """
+    counts = _memory_maps()
+    if counts is None or counts[0] <= fraction * counts[1]:
+        return False
+    import gc
+
+    import jax
+
+    _value_and_grad_fn.cache_clear()
+    jax.clear_caches()
+    gc.collect()
+    after = _memory_maps()
+    log.info("released compiled rollouts: %d of %d memory mappings in use, %s after", counts[0], counts[1],
+             after[0] if after else "?")
+    return True
+
+
 def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m0: np.ndarray,
                     s0: np.ndarray, spec: RolloutSpec, *, max_iter: int = 150,
                     progress: Callable[[str], None] | None = None,
@@ -77,6 +114,7 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
 
     enable_jax_x64()
     start = time.perf_counter()
+    release_compiled_if_crowded()
     fg = value_and_grad_fn(policy0, spec)
     jlike = type(policy0)(*(jnp.asarray(a, dtype=float) for a in policy0))
     jmodel = GPPosterior(*(None if a is None else jnp.asarray(a) for a in model))

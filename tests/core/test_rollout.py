@@ -1,5 +1,6 @@
 """Rollout (Eq. 3-9 chain) and policy search: consistency, gradients, descent."""
 
+import os
 import numpy as np
 import pytest
 
@@ -114,3 +115,20 @@ def test_slightly_indefinite_covariances_are_shifted_to_psd():
     assert np.linalg.eigvalsh(b)[0] >= -1e-15 and abs(b[0, 0] - (1.0 + 1e-5)) < 1e-15
     good = np.diag([2.0, 3.0])
     np.testing.assert_array_equal(nearest_psd_shift(good), good)
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="Linux memory-map accounting")
+def test_compiled_rollouts_are_released_when_memory_mappings_run_short():
+    from ros2_pilco.core import policy_search
+
+    rng = np.random.default_rng(4)
+    scn, session, post = _cartpole_model(rng)
+    fg = policy_search.value_and_grad_fn(session.policy.params, session.spec)
+    fg(jnp.asarray(controllers.flatten(session.policy.params)), session.policy.params, post,
+       scn.initial_state.mu0, scn.initial_state.sigma0)  # compile: XLA maps its machine code
+    used, limit = policy_search._memory_maps()
+    assert not policy_search.release_compiled_if_crowded(fraction=1.0)  # plenty left: keep
+    assert policy_search._value_and_grad_fn.cache_info().currsize >= 1
+    assert policy_search.release_compiled_if_crowded(fraction=0.0)  # "crowded": drop them
+    assert policy_search._value_and_grad_fn.cache_info().currsize == 0
+    assert policy_search._memory_maps()[0] < used  # the mappings really went away
