@@ -46,7 +46,8 @@ TIMEOUT = float(os.environ.get("ROS2_PILCO_FLAGSHIP_TIMEOUT", 2700))
 EVAL_EPISODES = 12
 NEW_SIGMA = 0.04
 MAX_TRIALS = 15  # policy trials per session (the bound); online runs needed 2-8, offline 3-4
-RELEARN_TRIALS = 8  # at most this many policy trials in the relearning session (after two warm-start trials)
+RELEARN_TRIALS = 6  # at most this many policy trials in the relearning session (after two warm-start trials;
+# online runs stopped after 5, 8 and 5; the handed-over policy came from trial <= 5 each time)
 
 
 def episodes(truth: list[JointState], index: list[UInt64MultiArray], jm: conv.JointMap) -> dict[int, np.ndarray]:
