@@ -24,7 +24,7 @@ from ros2_pilco.core.scenario import Scenario
 
 
 def linear_dynamics(plant: Plant, d: int, f: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray] | None:
-    """(A [D, D], B [D, F]) if the plant's derivatives are affine-free linear in (x, u), else None."""
+    """(A [D, D], B [D, F]) if the plant's derivatives are linear in (x, u) with no constant term, else None."""
     zero = np.asarray(plant.derivatives(0.0, np.zeros(d), np.zeros(f)), dtype=float)
     if not np.allclose(zero, 0.0):
         return None
