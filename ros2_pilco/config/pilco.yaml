@@ -69,8 +69,8 @@
     scenario: cartpole            # scenario name or YAML path (read-only)
     data_dir: ~/.ros/ros2_pilco/data  # journal + trial/policy/model artefacts; same dir = resume (read-only)
     auto_start: true              # learn at start-up if nothing was learned yet; resume an unfinished session
-    stop_when_solved: true        # end a session at the first solved policy trial; a relearning session
-                                  # also needs a cost no higher than the old policy's warm-start trials
+    stop_when_solved: true        # end a session at the first solved policy trial; in a relearning session
+                                  # the new policy must also beat the old one (see confirm_trials)
     plant_reset_service: plant/reset   # std_srvs/Trigger service resetting the plant (relative name)
     controller_node: controller   # node whose 'mode' parameter is set per trial (relative name)
     service_timeout: 10.0         # s to wait for a service / parameter answer
@@ -83,4 +83,6 @@
     #   initial_trials: 1         # trials before the first model (scenario learning.initial_random_trials)
     #   sigma_pi: 0.01            # sigma_eps,pi of the first session, Eq. (3-49) (scenario controller.noise_std)
     #   seed: 0                   # session generators (read-only; scenario seed)
+    #   confirm_trials: 2         # relearning: repetitions a new policy must pass, each solved and the
+                                  # mean cost <= the old policy's warm-start trials (scenario apilco.confirm_trials)
     #   variance_trial_duration: 50.0  # s of zero input in a variance trial (scenario apilco.variance_trial_duration)

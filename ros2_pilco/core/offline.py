@@ -18,7 +18,7 @@ import numpy as np
 
 from ros2_pilco import __version__
 from ros2_pilco.core.persistence import save_artifact, save_dataset
-from ros2_pilco.core.pilco import PilcoSession, handover_index, measurement_noise, relearn_success
+from ros2_pilco.core.pilco import PilcoSession, handover_index, judge_relearned, measurement_noise
 from ros2_pilco.core.plants import make_plant, rollout_trial
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario
@@ -136,12 +136,25 @@ def learning_iterations(session: PilcoSession, system: SimulatedSystem, log_: Tr
 
 
 def relearning_iterations(session: PilcoSession, system: SimulatedSystem, log_: TrialLog, n_iter: int,
-                          old_costs: Sequence[float]) -> int | None:
-    """Learning iterations of a relearning session (Section 7-3), ending with the policy the
-    learner node hands over: ``handover_index`` with ``relearn_success`` against the old
-    policy's warm-start costs ``old_costs``. Returns that iteration's index (None: none run)."""
-    tried = learning_iterations(session, system, log_, n_iter)
-    pick = handover_index([(relearn_success(ok, cost, old_costs), cost) for ok, cost, _ in tried])
+                          old_costs: Sequence[float], confirm_trials: int = 0) -> int | None:
+    """``n_iter`` learning iterations of a relearning session (Section 7-3), ending with the
+    policy the learner node hands over: each new policy is judged by ``judge_relearned``
+    against the old policy's warm-start costs ``old_costs`` (with up to ``confirm_trials``
+    confirmation trials), then ``handover_index`` picks one. Returns that iteration's index
+    (None: none run)."""
+    tried: list[tuple[bool, float, Policy]] = []
+    for _ in range(n_iter):
+        m = session.train_model()
+        p = session.optimise_policy()
+
+        def run_trial(kind: str) -> tuple[bool, float]:
+            timing = (m, p) if kind == "policy" else (None, None)  # learning time goes on the policy trial
+            rec = log_.record(session, kind, system.run(lambda y, t: session.policy.action(y)), *timing)
+            return bool(rec["solved"]), float(rec["total_cost"])
+
+        ok, cost = judge_relearned(run_trial, old_costs, confirm_trials)
+        tried.append((ok, cost, session.policy))
+    pick = handover_index([(ok, cost) for ok, cost, _ in tried])
     if pick is not None:
         session.policy = tried[pick][2]
     return pick

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -87,10 +87,11 @@ def with_sigma_pi(policy: Policy, sigma_pi: float) -> Policy:
 
 
 def handover_index(trials: Sequence[tuple[bool, float]]) -> int | None:
-    """Which policy trial's policy goes into operation after a session: the last one that
-    solved the task, else the one with the lowest measured total cost (None: no trials).
+    """Which policy goes into operation after a session: the last one that solved the task,
+    else the one with the lowest measured total cost (None: no trials).
 
-    ``trials``: (solved, total cost) of each policy trial, in order. Under heavy noise one
+    ``trials``: (solved, total cost) of each policy in order (in a relearning session: the
+    success and mean cost of :func:`judge_relearned`). Under heavy noise one
     trial's cost says little (σ = 0.04: 10-35 for the same policy), so this rule is a
     guard against handing over a clear failure, not a ranking.
     """
@@ -100,11 +101,36 @@ def handover_index(trials: Sequence[tuple[bool, float]]) -> int | None:
     return min(range(len(trials)), key=lambda i: trials[i][1]) if trials else None
 
 
-def relearn_success(solved: bool, cost: float, old_costs: Sequence[float]) -> bool:
-    """Whether a policy trial of a relearning session (Section 7-3) counts as a success: it
-    solved the task at no more than the mean cost of the old policy's warm-start trials under
-    the same (new) noise. Without warm-start trials this is just ``solved``."""
-    return bool(solved) and (not old_costs or float(cost) <= float(np.mean(old_costs)))
+def relearn_success(solved: bool | Sequence[bool], cost: float | Sequence[float], old_costs: Sequence[float]) -> bool:
+    """Whether a relearned policy (Section 7-3) counts as a success, judged over its trials so
+    far (its policy trial and any confirmation trials): it solved the task in every one, at a
+    mean cost no more than the mean cost of the old policy's warm-start trials under the same
+    (new) noise. Without warm-start trials this is just "solved"."""
+    ok, costs = np.atleast_1d(solved).astype(bool), np.atleast_1d(cost).astype(float)
+    return bool(ok.size and ok.all()) and (not old_costs or float(costs.mean()) <= float(np.mean(old_costs)))
+
+
+def judge_relearned(run_trial: Callable[[str], tuple[bool, float]], old_costs: Sequence[float],
+                    confirm_trials: int) -> tuple[bool, float]:
+    """Run a new policy's trial(s) and judge it with :func:`relearn_success`.
+
+    ``run_trial(kind)`` applies the policy once (kind ``"policy"``, then ``"confirm"``) and
+    returns (solved, total cost). In a relearning session (``old_costs`` given) a policy whose
+    trial counts as a success repeats it up to ``confirm_trials`` times, stopping at the first
+    repetition that breaks the rule: under heavy noise one trial cannot tell a reliable policy
+    from a lucky one (σ = 0.04: 10-35 for the same policy). Returns (success, mean cost over
+    the trials run), the entry :func:`handover_index` ranks.
+    """
+    solved, costs = [], []
+    kind = "policy"
+    while True:
+        ok, cost = run_trial(kind)
+        solved.append(bool(ok))
+        costs.append(float(cost))
+        success = relearn_success(solved, costs, old_costs)
+        if not success or not old_costs or len(costs) > int(confirm_trials):
+            return success, float(np.mean(costs))
+        kind = "confirm"
 
 
 # ------------------------------------------------------------------ the session

@@ -271,12 +271,14 @@ class APilcoSettings:
     consecutive: int = 1  # samples in a row the rule must hold before it fires
     variance_trial_duration: float = 50.0  # zero-input variance trial, s
     warm_start_trials: int = 1  # initial trials with the old controller after a change
+    confirm_trials: int = 2  # repetitions a relearned policy must pass before it counts (judge_relearned)
 
     def __post_init__(self) -> None:
         check(self.window >= 2, "window", "must be >= 2 (chi^2 has N-1 degrees of freedom)")
         check(0 < self.confidence < 1, "confidence", "must be in (0, 1)")
         check(self.variance_trial_duration > 0, "variance_trial_duration", "must be > 0")
         check(self.warm_start_trials >= 0, "warm_start_trials", "must be >= 0")
+        check(self.confirm_trials >= 0, "confirm_trials", "must be >= 0")
         check(self.consecutive >= 1, "consecutive", "must be >= 1")
         check((self.k is not None) == (self.decision == "k_of_n"), "k", "is required by, and only used with, k_of_n")
         check(len(set(self.excluded_states)) == len(self.excluded_states), "excluded_states",

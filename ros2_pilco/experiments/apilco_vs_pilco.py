@@ -42,7 +42,7 @@ CURVE_SIGMA = 0.04  # Fig. 7-7: the noise changes from 0.01² to 0.04²
 WARM_STARTS = (0, 1, 2)  # initialisation trials run with the old controller (Fig. 7-7)
 INIT_TRIALS = 2  # "The first two trials are initialization trials" (Fig. 7-7)
 RELEARN_ITERATIONS = 8
-PROCEDURE = 4  # in every cache key: bump when a change alters the results
+PROCEDURE = 5  # in every cache key: bump when a change alters the results
 QUICK_VARIANCE_TRIAL = 10.0  # s of zero input in quick mode (full: the scenario's 50 s)
 
 
@@ -54,7 +54,7 @@ def _relearn(scn: Scenario, system: SimulatedSystem, session: PilcoSession, old:
     log_ = TrialLog(progress, None, {"scenario": scn.name, "experiment": NAME})
     initial_trials(session, system, log_, warm_start=warm, warm_policy=old, random=random)
     old_costs = [r["total_cost"] for r in log_.records if r["kind"] == "warm"]
-    relearning_iterations(session, system, log_, iterations, old_costs)
+    relearning_iterations(session, system, log_, iterations, old_costs, scn.apilco.confirm_trials)
     return log_.records
 
 

@@ -14,8 +14,9 @@ node keeps spinning (MultiThreadedExecutor): [variance trial (zero input, Eq. (7
 initial trials (``warm_start`` with the current policy, then ``random``) -> repeat {train
 model, optimise policy (``core.pilco.PilcoSession``), publish ``model`` and ``policy``
 (transient local), policy trial} until a trial is solved (scenario criterion on the
-observed states; in a relearning session also at no more than the old policy's warm-start
-cost, ``core.pilco.relearn_success``) or ``max_trials`` policy trials are done; then the
+observed states; in a relearning session the new policy must also beat the old one's
+warm-start cost, in its trial and up to ``confirm_trials`` repetitions,
+``core.pilco.judge_relearned``) or ``max_trials`` policy trials are done; then the
 controller stays in policy mode with the session's policy chosen by
 ``core.pilco.handover_index`` and the learner keeps recording. A trial = set the controller's ``mode``
 (SetParameters), reset the plant (``plant/reset``), collect H steps from the stream.
@@ -49,7 +50,7 @@ from ros2_pilco.core.dataset import Dataset
 from ros2_pilco.core.features import StateLayout
 from ros2_pilco.core.gp import GPPosterior
 from ros2_pilco.core.persistence import Journal, load_artifact, load_dataset, save_artifact, save_dataset
-from ros2_pilco.core.pilco import PilcoSession, handover_index, relearn_success, with_sigma_pi
+from ros2_pilco.core.pilco import PilcoSession, handover_index, judge_relearned, with_sigma_pi
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario, load_scenario
 from ros2_pilco.core.tracker import estimate_sigma
@@ -60,7 +61,8 @@ from ros2_pilco_msgs.msg import GPModel, LearnerStatus
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
 from ros2_pilco_msgs.srv import Retrain
 
-CONTROLLER_MODE = {"random": "random", "warm_start": "policy", "policy": "policy", "variance": "zero"}
+CONTROLLER_MODE = {"random": "random", "warm_start": "policy", "policy": "policy", "confirm": "policy",
+                   "variance": "zero"}
 
 
 class Stopped(Exception):
@@ -188,8 +190,11 @@ class LearnerNode(Node):
             ParamSpec("max_trials", int(ln.max_trials), "policy trials per session (Algorithm 3.1)", 0, 10000),
             ParamSpec("initial_trials", int(ln.initial_random_trials), "trials before the first model "
                       "(random input, or the current policy for warm-start trials)", 1, 1000),
+            ParamSpec("confirm_trials", int(scn.apilco.confirm_trials), "relearning sessions: repetitions of a "
+                      "new policy's trial it must pass (solved, mean cost <= the old policy's) before it counts",
+                      0, 100),
             ParamSpec("stop_when_solved", True, "end the session at the first solved policy trial (relearning: "
-                      "solved at no more than the old policy's warm-start cost)"),
+                      "the first new policy that beats the old one, see confirm_trials)"),
             ParamSpec("sigma_pi", float(scn.controller.noise_std), "sigma_eps,pi of the first session (Eq. 3-49)",
                       1e-9, 100.0),
             ParamSpec("seed", int(scn.seed), "seed of the learning sessions (with the session number)", 0,
@@ -415,18 +420,24 @@ class LearnerNode(Node):
         # The old policy's measured cost under the current noise (its warm-start trials): a
         # relearned policy must solve the task at no more than that (relearn_success).
         old_costs = [c for k, c in zip(self._kinds(sess), self.costs) if k == "warm_start"]
-        # Policy trials run by this process: (success, cost, trial id, policy) -> handover_index.
+        # New policies tried by this process: (success, mean cost, trial id, policy) -> handover_index.
         candidates: list[tuple[bool, float, int, Policy]] = []
+        confirm = int(v["confirm_trials"])
         while sum(k == "policy" for k in self._kinds(sess)) < int(v["max_trials"]):
             self._learn(session, sess)
-            tid = self.trial
-            solved = self._trial(session, sess, "policy", sess.policy)
-            ok = relearn_success(solved, self.costs[-1], old_costs)
-            if solved and not ok:
-                self.get_logger().info(f"session {session} trial {tid}: solved, but its cost {self.costs[-1]:.3f} "
-                                       f"is above the old policy's {np.mean(old_costs):.3f} under this noise; "
-                                       "learning on")
-            candidates.append((ok, self.costs[-1], tid, sess.policy))
+            tid, results = self.trial, []
+
+            def run_trial(kind: str) -> tuple[bool, float]:
+                results.append((self._trial(session, sess, kind, sess.policy), self.costs[-1]))
+                return results[-1]
+
+            ok, cost = judge_relearned(run_trial, old_costs, confirm)
+            if old_costs:
+                self.get_logger().info(
+                    f"session {session} trial {tid}: the new policy {'beats' if ok else 'does not beat'} the old "
+                    f"one ({len(results)} trial(s), solved {[r[0] for r in results]}, mean cost {cost:.3f}; old "
+                    f"policy {np.mean(old_costs):.3f} under this noise){'' if ok else '; learning on'}")
+            candidates.append((ok, cost, tid, sess.policy))
             if ok and v["stop_when_solved"]:
                 break
         reason = "solved" if self.solved else "out of trials"
@@ -516,7 +527,7 @@ class LearnerNode(Node):
             self._check_stop()
             self._set_phase(f"{kind}_trial")
             try:
-                mode = CONTROLLER_MODE[kind] if (kind not in ("warm_start", "policy") or policy) else "random"
+                mode = CONTROLLER_MODE[kind] if (CONTROLLER_MODE[kind] != "policy" or policy) else "random"
                 if mode == "policy":
                     self._publish_policy(policy, session, tid)  # type: ignore[arg-type]
                 self._set_controller_mode(mode)

@@ -84,3 +84,5 @@ apilco:                       # chapter 7
   warm_start_trials: 1        # initial trials run with the old controller (section 7-3); two give
                               # more varied data, steadier relearning (Fig. 7-7) and a better
                               # measure of the old policy under the new noise (relearn_success)
+  confirm_trials: 2           # a relearned policy that beats the old one repeats its trial up to
+                              # this many times, and must keep beating it, before it counts

@@ -68,3 +68,4 @@ apilco:
   decision: all
   variance_trial_duration: 50.0
   warm_start_trials: 1
+  confirm_trials: 2

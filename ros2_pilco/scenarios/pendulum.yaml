@@ -83,3 +83,4 @@ apilco:                       # chapter 7 settings transferred; both states obse
   decision: all
   variance_trial_duration: 50.0
   warm_start_trials: 1
+  confirm_trials: 2

@@ -55,3 +55,41 @@ def test_a_relearned_policy_succeeds_only_at_no_more_than_the_old_policys_cost()
     assert relearn_success(True, 14.0, [15.0, 16.0]) and not relearn_success(True, 16.0, [15.0, 16.0])
     assert not relearn_success(False, 1.0, [15.0])
     assert relearn_success(True, 40.0, [])  # no warm-start trials: solved is enough
+    # judged over several trials: every one solved, the mean cost no more than the old policy's
+    assert relearn_success([True, True, True], [10.0, 20.0, 14.0], [15.0, 16.0])
+    assert not relearn_success([True, False, True], [10.0, 11.0, 12.0], [15.0])
+    assert not relearn_success([True, True], [10.0, 30.0], [15.0])
+
+
+def _scripted(results):
+    """run_trial for judge_relearned that replays (solved, cost) pairs and records the kinds."""
+    kinds, it = [], iter(results)
+
+    def run_trial(kind):
+        kinds.append(kind)
+        return next(it)
+
+    return run_trial, kinds
+
+
+def test_a_relearned_policy_must_pass_its_confirmation_trials():
+    from ros2_pilco.core.pilco import judge_relearned
+
+    old = [15.0, 16.0]  # the old policy's warm-start trials: mean 15.5
+    run, kinds = _scripted([(True, 9.0), (True, 12.0), (True, 11.0)])
+    assert judge_relearned(run, old, 2) == (True, pytest.approx(32.0 / 3))
+    assert kinds == ["policy", "confirm", "confirm"]
+    # a lucky first trial: the first confirmation fails the task, the policy is not accepted
+    run, kinds = _scripted([(True, 8.0), (False, 35.0), (True, 9.0)])
+    assert judge_relearned(run, old, 2) == (False, pytest.approx(21.5))
+    assert kinds == ["policy", "confirm"]
+    # solved each time, but the mean drifts above the old policy's cost
+    run, kinds = _scripted([(True, 14.0), (True, 18.0), (True, 9.0)])
+    assert judge_relearned(run, old, 2) == (False, pytest.approx(16.0))
+    # a failed policy trial is not repeated; nor is anything outside a relearning session
+    run, kinds = _scripted([(False, 30.0)])
+    assert judge_relearned(run, old, 2) == (False, 30.0) and kinds == ["policy"]
+    run, kinds = _scripted([(True, 30.0)])
+    assert judge_relearned(run, [], 2) == (True, 30.0) and kinds == ["policy"]
+    run, kinds = _scripted([(True, 9.0)])
+    assert judge_relearned(run, old, 0) == (True, 9.0) and kinds == ["policy"]

@@ -31,8 +31,16 @@ _domain_counter = itertools.count()
 
 
 def allocate_domain_id() -> int:
-    """A domain id unique to this pytest process and test (1..200, away from the default 0)."""
-    return 1 + (os.getpid() * 7 + next(_domain_counter)) % 200
+    """A domain id unique to this test (1..200, away from the default 0).
+
+    pytest-xdist workers (``PYTEST_XDIST_WORKER`` = gw0, gw1, ...) draw from disjoint
+    ranges, so tests running side by side never share a domain; the process id spreads
+    separate pytest runs over the range.
+    """
+    workers = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+    worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").lstrip("gw") or 0) % workers
+    span = 200 // workers
+    return 1 + worker * span + (os.getpid() * 7 + next(_domain_counter)) % span
 
 
 def ros_environment(tmp: Path, domain_id: int) -> dict[str, str]:

@@ -30,7 +30,8 @@ def test_learner_kill_9_mid_optimisation_then_plant_and_controller_crashes(ros, 
     common = {"scenario": str(scn)}
     learner_params = {**common, "data_dir": str(data), "status_period": 0.1, "stop_when_solved": False,
                       "service_timeout": 30.0}
-    plant_params = {**common, "mode": "lockstep", "command_timeout": 2.0}
+    # paced, so the free-running plant does not starve the learner (as `ros2-pilco launch --lockstep`)
+    plant_params = {**common, "mode": "lockstep", "command_timeout": 2.0, "lockstep_max_rate": 100.0}
     plant = start_node(ros, "plant", params=plant_params)
     ctrl = start_node(ros, "controller", params={**common, "diagnostics_period": 0.2})
     learner = start_node(ros, "learner", params=learner_params)
