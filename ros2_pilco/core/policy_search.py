@@ -62,6 +62,28 @@ def _value_and_grad_fn(kind: type, spec: RolloutSpec) -> Callable:
     return jax.jit(jax.value_and_grad(objective))
 
 
+PAD_STEP = 100  # training points per compiled rollout shape (n is padded up to a multiple of this)
+
+
+def padded(model: GPPosterior, step: int = PAD_STEP) -> GPPosterior:
+    """``model`` with n rounded up to a multiple of ``step`` by points of zero weight.
+
+    A training point enters every moment (Eqs. (3-10)-(3-18)) only through its entries of
+    beta = K^-1 y and of iK, so points with beta = 0 and zero rows and columns of iK (placed on
+    the first input, to keep every kernel value finite) change no prediction and no gradient.
+    A growing data set then reuses one compiled rollout per ``step`` points instead of
+    compiling a new one after every trial (10-30 s each; cart-pole, H = 40).
+    """
+    n = int(np.shape(model.X)[0])
+    extra = -n % int(step)
+    if extra == 0:
+        return model
+    X = np.concatenate([np.asarray(model.X), np.repeat(np.asarray(model.X)[:1], extra, axis=0)])
+    beta = np.pad(np.asarray(model.beta), ((0, 0), (0, extra)))
+    iK = None if model.iK is None else np.pad(np.asarray(model.iK), ((0, 0), (0, extra), (0, extra)))
+    return model._replace(X=X, beta=beta, iK=iK)
+
+
 def _memory_maps() -> tuple[int, int] | None:
     """(memory mappings of this process, the kernel's vm.max_map_count); None off Linux."""
     try:
@@ -117,7 +139,7 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
     release_compiled_if_crowded()
     fg = value_and_grad_fn(policy0, spec)
     jlike = type(policy0)(*(jnp.asarray(a, dtype=float) for a in policy0))
-    jmodel = GPPosterior(*(None if a is None else jnp.asarray(a) for a in model))
+    jmodel = GPPosterior(*(None if a is None else jnp.asarray(a) for a in padded(model)))
     jm0, js0 = jnp.asarray(m0, dtype=float), jnp.asarray(s0, dtype=float)
     best = {"f": np.inf, "x": None}
     count = {"n": 0}

@@ -47,14 +47,14 @@ QUICK_VARIANCE_TRIAL = 10.0  # s of zero input in quick mode (full: the scenario
 
 
 def _relearn(scn: Scenario, system: SimulatedSystem, session: PilcoSession, old: Policy, warm: int, random: int,
-             iterations: int, progress: Progress) -> list[dict[str, Any]]:
+             iterations: int, progress: Progress, confirm_trials: int) -> list[dict[str, Any]]:
     """``warm`` trials with the old controller as learned (its own σ_ε,π: with the new σ_ε,π
     a GP controller is a different function, Eq. (3-49)), ``random`` random trials, then learning;
     the session ends with the policy the learner node would hand over (``relearning_iterations``)."""
     log_ = TrialLog(progress, None, {"scenario": scn.name, "experiment": NAME})
     initial_trials(session, system, log_, warm_start=warm, warm_policy=old, random=random)
     old_costs = [r["total_cost"] for r in log_.records if r["kind"] == "warm"]
-    relearning_iterations(session, system, log_, iterations, old_costs, scn.apilco.confirm_trials)
+    relearning_iterations(session, system, log_, iterations, old_costs, confirm_trials)
     return log_.records
 
 
@@ -70,7 +70,8 @@ def apilco_point(base: Learned, scn: Scenario, sigma: float, seed: int, *, trial
     new.hyper = base.hyper  # warm start of the GP hyper-parameters, as run_adaptive
     warm = scn.apilco.warm_start_trials
     random = max(0, scn.learning.initial_random_trials - warm)
-    records = _relearn(scn, system, new, base.policy, warm, random, iterations, lambda s: progress(f"{tag} {s}"))
+    records = _relearn(scn, system, new, base.policy, warm, random, iterations, lambda s: progress(f"{tag} {s}"),
+                       scn.apilco.confirm_trials)
     ev = evaluate_policy(new.policy, scn, sigma, trials, EVAL_SEED + seed)
     return {"sigma": sigma, "seed": seed, "sigma_hat": vt["sigma_hat"],
             "sigma_hat_raw_fluctuation": vt["sigma_hat_raw_fluctuation"],
@@ -89,8 +90,9 @@ def warm_start_curve(base: Learned, scn: Scenario, warm: int, seed: int, *, iter
     else:
         session = PilcoSession(scn, rng=rng, sigma_pi=CURVE_SIGMA)
     tag = f"[{NAME} fig 7-7 warm {warm} seed {seed}]"
+    # a learning curve, one trial per iteration as in Fig. 7-7: no confirmation trials
     records = _relearn(scn, system, session, base.policy, warm, INIT_TRIALS - warm, iterations,
-                       lambda s: progress(f"{tag} {s}"))
+                       lambda s: progress(f"{tag} {s}"), confirm_trials=0)
     return {"warm_start": warm, "seed": seed, "costs": [r["total_cost"] for r in records],
             "kinds": [r["kind"] for r in records], "solved": [bool(r["solved"]) for r in records]}
 

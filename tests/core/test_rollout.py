@@ -1,6 +1,8 @@
 """Rollout (Eq. 3-9 chain) and policy search: consistency, gradients, descent."""
 
+import dataclasses
 import os
+
 import numpy as np
 import pytest
 
@@ -132,3 +134,21 @@ def test_compiled_rollouts_are_released_when_memory_mappings_run_short():
     assert policy_search.release_compiled_if_crowded(fraction=0.0)  # "crowded": drop them
     assert policy_search._value_and_grad_fn.cache_info().currsize == 0
     assert policy_search._memory_maps()[0] < used  # the mappings really went away
+
+
+def test_padding_the_model_with_zero_weight_points_changes_nothing():
+    from ros2_pilco.core.policy_search import padded
+
+    rng = np.random.default_rng(5)
+    scn, session, post = _cartpole_model(rng, n=37)
+    big = padded(post, step=50)
+    assert big.X.shape[0] == 50 and big.beta.shape[1] == 50 and big.iK.shape[1:] == (50, 50)
+    assert padded(big, step=50) is big
+    m0, s0 = scn.initial_state.mu0, scn.initial_state.sigma0
+    spec = dataclasses.replace(session.spec, horizon=3)
+    f = jax.jit(jax.value_and_grad(lambda p, model: expected_return(p, model, m0, s0, spec)))
+    like = controllers.RBFParams(*map(jnp.asarray, session.policy.params))
+    (j1, g1), (j2, g2) = (f(like, type(post)(*map(jnp.asarray, m))) for m in (post, big))
+    np.testing.assert_allclose(float(j2), float(j1), rtol=1e-12)
+    for a, b in zip(g1, g2):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-9, atol=1e-12)

@@ -11,20 +11,23 @@ test). The tests judge everything themselves from /pilco/ground_truth:
    monitor's retrain off, the test measures the old policy under the new noise (plant
    resets, H steps each); then it switches retrain on: the χ² rule is out of bounds, the
    monitor calls the learner, which runs the variance trial (σ̂ ≈ 0.04), relearns with
-   σ_ε,π = σ̂ from the old policy (two warm-start trials, then policy trials until one solves
-   the task at no more than the old policy's warm-start cost, at most ``RELEARN_TRIALS``),
-   publishes new policies and operates again with the best one. The same evaluation with
-   that policy should give a lower mean cost than the old one: it did in 6 of 8 runs; when it
-   does not, the test reports an expected failure (xfail) with both means, since the
-   pipeline itself worked (issue 5 stays open on this point).
+   σ_ε,π = σ̂ from the old policy (two warm-start trials, then policy trials until a new
+   policy solves the task at no more than the old policy's mean warm-start cost in its trial
+   and in two confirmation trials, at most ``RELEARN_TRIALS`` policy trials), publishes new
+   policies and operates again with the best one. The same evaluation with that policy should
+   give a lower mean cost than the old one; when it does not, the test reports an expected
+   failure (xfail) with both means, since the pipeline itself worked.
 
-Both run as one slow-marked test in the suite (one learning session instead of two).
+Both run as one slow-marked test in the suite (one learning session instead of two). The
+figures go to stdout and to ``flagship.json`` in the test's directory.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import time
 
 import numpy as np
 import pytest
@@ -136,7 +139,9 @@ def launch_and_learn(ros, tmp_path):
 @pytest.mark.timeout(2 * int(TIMEOUT) + 300)
 def test_launched_system_learns_the_swing_up_then_adapts_to_a_noise_step(ros, tmp_path):
     """Issue 4 (learning) and issue 5 (A-PILCO) in one run, so the suite learns only once."""
+    t0 = time.monotonic()
     scn, jm, launch, topics, final = launch_and_learn(ros, tmp_path)
+    t_learned = time.monotonic() - t0
     truth, status, tracker, policies = topics["truth"], topics["status"], topics["tracker"], topics["policies"]
     old_session = final.session
 
@@ -175,6 +180,13 @@ def test_launched_system_learns_the_swing_up_then_adapts_to_a_noise_step(ros, tm
           f"relearned (sigma_pi {new.sigma_pi:.4f}): {np.round(relearned, 2)} (mean {np.mean(relearned):.2f}); "
           f"learner costs {np.round(new.trial_costs, 2)}")
     assert launch.stop() == 0, launch.output()[-3000:]
+    report = {"learning_costs": list(final.trial_costs), "at_learned_noise": at_learned_noise,
+              "chi2_false_fire_rate": float(fired.mean()), "longest_firing_run": int(runs.max(initial=0)),
+              "old": old, "relearned": relearned, "old_mean": float(np.mean(old)),
+              "relearned_mean": float(np.mean(relearned)), "sigma_hat": float(new.sigma_pi),
+              "relearning_costs": list(new.trial_costs), "seconds_to_learn": t_learned,
+              "seconds_total": time.monotonic() - t0}
+    (tmp_path / "flagship.json").write_text(json.dumps(report, indent=1))
     if np.mean(relearned) >= np.mean(old):
         # Known miss (issue 5 open): 6 of 8 runs beat the old policy; the two that did not
         # started from a robust but mediocre old policy (14.5-15.4 at both noise levels) and
