@@ -67,7 +67,8 @@ def node_specs(nodes: Sequence[str], *, namespace: str, params_file: Path | None
     for name in nodes:
         if name not in NODE_MODULES:
             raise ValueError(f"unknown node {name!r}; choose from {', '.join(NODE_MODULES)}")
-        argv = [sys.executable, "-m", NODE_MODULES[name], "--ros-args", "-r", f"__ns:={namespace}"]
+        # via nodes.start: Ctrl-C while the node is still importing exits cleanly too
+        argv = [sys.executable, "-m", "ros2_pilco.nodes.start", name, "--ros-args", "-r", f"__ns:={namespace}"]
         if params_file is not None:
             argv += ["--params-file", str(params_file)]
         for key, value in (overrides or {}).get(name, {}).items():

@@ -139,9 +139,10 @@ def run_adaptive(scn: Scenario, *, seed: int, schedule: str, learn_trials: int, 
         initial_trials(session, system, log_, warm_start=warm, warm_policy=old_policy,
                        random=max(0, scn.learning.initial_random_trials - warm))
         old_costs = [r["total_cost"] for r in log_.records[n_before:] if r["kind"] == "warm"]
-        pick = relearning_iterations(session, system, log_, relearn_trials, old_costs, scn.apilco.confirm_trials)
+        pick = relearning_iterations(session, system, log_, relearn_trials, old_costs, scn.apilco.confirm_trials,
+                                     old_policy)
         events.append({"event": "relearn_end", "t": system.clock - t_op, "handover_trial": pick})
-        tracker.reset(session.sigma_pi)
+        tracker.reset(vt["sigma_hat"])  # the noise now measured, also if the old policy stays
 
     report = None
     if validation_data:

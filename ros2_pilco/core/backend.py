@@ -44,6 +44,7 @@ def enable_jax_x64() -> None:
     cache = compilation_cache_dir()
     if cache is not None and jax.config.jax_compilation_cache_dir != str(cache):
         jax.config.update("jax_compilation_cache_dir", str(cache))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
         try:
             import filelock  # noqa: F401 - JAX needs it to enforce the size limit
         except ImportError:

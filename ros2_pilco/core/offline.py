@@ -136,12 +136,14 @@ def learning_iterations(session: PilcoSession, system: SimulatedSystem, log_: Tr
 
 
 def relearning_iterations(session: PilcoSession, system: SimulatedSystem, log_: TrialLog, n_iter: int,
-                          old_costs: Sequence[float], confirm_trials: int = 0) -> int | None:
+                          old_costs: Sequence[float], confirm_trials: int = 0,
+                          old_policy: Policy | None = None) -> int | None:
     """``n_iter`` learning iterations of a relearning session (Section 7-3), ending with the
     policy the learner node hands over: each new policy is judged by ``judge_relearned``
     against the old policy's warm-start costs ``old_costs`` (with up to ``confirm_trials``
-    confirmation trials), then ``handover_index`` picks one. Returns that iteration's index
-    (None: none run)."""
+    confirmation trials), then ``handover_index`` picks one. Returns that iteration's index;
+    None: none run, or none beat the old policy, and the session goes on with ``old_policy``
+    (the controller as learned, which the warm-start trials ran) when given."""
     tried: list[tuple[bool, float, Policy]] = []
     for _ in range(n_iter):
         m = session.train_model()
@@ -154,9 +156,11 @@ def relearning_iterations(session: PilcoSession, system: SimulatedSystem, log_: 
 
         ok, cost = judge_relearned(run_trial, old_costs, confirm_trials)
         tried.append((ok, cost, session.policy))
-    pick = handover_index([(ok, cost) for ok, cost, _ in tried])
+    pick = handover_index([(ok, cost) for ok, cost, _ in tried], float(np.mean(old_costs)) if old_costs else None)
     if pick is not None:
         session.policy = tried[pick][2]
+    elif tried and old_policy is not None:
+        session.policy = old_policy
     return pick
 
 

@@ -86,19 +86,25 @@ def with_sigma_pi(policy: Policy, sigma_pi: float) -> Policy:
     return Policy(params, policy.layout, policy.u_max, sigma_pi=float(sigma_pi))
 
 
-def handover_index(trials: Sequence[tuple[bool, float]]) -> int | None:
+def handover_index(trials: Sequence[tuple[bool, float]], old_cost: float | None = None) -> int | None:
     """Which policy goes into operation after a session: the last one that solved the task,
-    else the one with the lowest measured total cost (None: no trials).
+    else the one with the lowest measured total cost; None: none of them (keep the policy at
+    hand).
 
     ``trials``: (solved, total cost) of each policy in order (in a relearning session: the
-    success and mean cost of :func:`judge_relearned`). Under heavy noise one
-    trial's cost says little (σ = 0.04: 10-35 for the same policy), so this rule is a
-    guard against handing over a clear failure, not a ranking.
+    success and mean cost of :func:`judge_relearned`). ``old_cost``: in a relearning session,
+    the old policy's mean warm-start cost under the new noise; a policy that did not succeed is
+    then handed over only if it cost less, so relearning never swaps a working controller for
+    a worse one. Under heavy noise one trial's cost says little (σ = 0.04: 10-35 for the same
+    policy), so the cost rule is a guard against clear failures, not a ranking.
     """
     solved = [i for i, (ok, _) in enumerate(trials) if ok]
     if solved:
         return solved[-1]
-    return min(range(len(trials)), key=lambda i: trials[i][1]) if trials else None
+    if not trials:
+        return None
+    best = min(range(len(trials)), key=lambda i: trials[i][1])
+    return best if old_cost is None or trials[best][1] < old_cost else None
 
 
 def relearn_success(solved: bool | Sequence[bool], cost: float | Sequence[float], old_costs: Sequence[float]) -> bool:

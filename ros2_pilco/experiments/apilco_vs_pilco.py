@@ -25,12 +25,13 @@ from typing import Any, Sequence
 import numpy as np
 
 from ros2_pilco.core.adaptive import variance_trial
+from ros2_pilco.core.backend import enable_jax_x64
 from ros2_pilco.core.noise import NoiseSchedule
 from ros2_pilco.core.offline import SimulatedSystem, TrialLog, initial_trials, relearning_iterations
 from ros2_pilco.core.pilco import PilcoSession
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario
-from ros2_pilco.experiments.common import QUICK_LEARNING, Learned, Progress, ResultCache, enable_compile_cache
+from ros2_pilco.experiments.common import QUICK_LEARNING, Learned, Progress, ResultCache
 from ros2_pilco.experiments.common import evaluate_policy, summary_header, write_csv, write_json
 from ros2_pilco.experiments.noise_study import BASE_SIGMA, EVAL_SEED, learned_controllers, learning_scenario
 
@@ -54,7 +55,7 @@ def _relearn(scn: Scenario, system: SimulatedSystem, session: PilcoSession, old:
     log_ = TrialLog(progress, None, {"scenario": scn.name, "experiment": NAME})
     initial_trials(session, system, log_, warm_start=warm, warm_policy=old, random=random)
     old_costs = [r["total_cost"] for r in log_.records if r["kind"] == "warm"]
-    relearning_iterations(session, system, log_, iterations, old_costs, confirm_trials)
+    relearning_iterations(session, system, log_, iterations, old_costs, confirm_trials, old)
     return log_.records
 
 
@@ -113,7 +114,7 @@ def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario
     """
     start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    enable_compile_cache()
+    enable_jax_x64()  # float64 and the persistent compilation cache
     trials = int(eval_trials or (10 if quick else 100))
     sigmas = QUICK_SIGMAS if quick else SIGMAS
     apilco_sigmas = QUICK_APILCO_SIGMAS if quick else SIGMAS

@@ -8,9 +8,9 @@
   study writing to the same ``--out`` reuses.
 * :func:`evaluate_policy` runs N trials at one measurement-noise setting and returns
   the total true-state costs and per-state RMS errors over time.
-* :func:`enable_compile_cache` turns on JAX's persistent compilation cache: every new
-  data size n compiles the rollout afresh (~7 s), and the cache keeps the compiled
-  programs across the many learning runs (and processes) of a study.
+
+Compiled rollouts are kept across the many learning runs (and processes) of a study by
+JAX's persistent compilation cache, which ``core.backend.enable_jax_x64`` turns on.
 """
 
 from __future__ import annotations
@@ -42,30 +42,6 @@ from ros2_pilco.core.trig import wrap_to_pi
 log = logging.getLogger(__name__)
 
 Progress = Callable[[str], None]
-CACHE_ENV = "ROS2_PILCO_JAX_CACHE"
-
-
-def enable_compile_cache() -> str | None:
-    """Persistent JAX compilation cache in ``$ROS2_PILCO_JAX_CACHE`` (default
-    ``~/.cache/ros2_pilco/jax``; ``off`` disables). Keeps a directory already configured."""
-    from ros2_pilco.core.backend import enable_jax_x64
-
-    enable_jax_x64()
-    import jax
-
-    current = jax.config.jax_compilation_cache_dir
-    if current:
-        return str(current)
-    path = os.environ.get(CACHE_ENV, "")
-    if path.lower() in ("off", "0", "none"):
-        return None
-    if not path:
-        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-        path = os.path.join(base, "ros2_pilco", "jax")
-    os.makedirs(path, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    return path
 
 
 # ------------------------------------------------------------------ files
@@ -190,9 +166,15 @@ class Learned:
         return s
 
 
+def learning_settings(scn: Scenario) -> dict[str, Any]:
+    """The scenario settings a learning run depends on: all but the A-PILCO section (used only
+    after learning) and the free-text description."""
+    return {k: v for k, v in scn.to_dict().items() if k not in ("apilco", "description")}
+
+
 def cached_learning(root: Path, label: str, scn: Scenario, seed: int, progress: Progress) -> Learned:
-    """Learn once per (scenario settings, seed); later calls load ``root/<tag>/``."""
-    tag = f"{label}-seed{seed}-{digest([scn.to_dict(), seed])}"
+    """Learn once per (learning settings, seed); later calls load ``root/<tag>/``."""
+    tag = f"{label}-seed{seed}-{digest([learning_settings(scn), seed])}"
     d = root / tag
     done = d / "learn.json"
     if done.exists():

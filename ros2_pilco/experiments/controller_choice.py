@@ -16,9 +16,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ros2_pilco.core.backend import enable_jax_x64
 from ros2_pilco.core.plants import make_plant
 from ros2_pilco.core.scenario import load_scenario
-from ros2_pilco.experiments.common import QUICK_LEARNING, Progress, ResultCache, digest, enable_compile_cache
+from ros2_pilco.experiments.common import QUICK_LEARNING, Progress, ResultCache, digest
 from ros2_pilco.experiments.common import learn, scenario_with, summary_header, write_csv, write_json
 from ros2_pilco.experiments.cost_bound import open_loop_optimum
 
@@ -101,7 +102,7 @@ def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario
     """Run (or resume) the study; writes controller-choice.{json,csv} and one PNG per case."""
     start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    enable_compile_cache()
+    enable_jax_x64()  # float64 and the persistent compilation cache
     overrides = dict(overrides or {})
     cases = select_cases(quick, scenario)
     cache = ResultCache(out / f"{NAME}.cache.json")

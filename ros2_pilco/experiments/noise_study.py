@@ -26,9 +26,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ros2_pilco.core.backend import enable_jax_x64
 from ros2_pilco.core.scenario import Scenario, load_scenario
 from ros2_pilco.experiments.common import QUICK_LEARNING, Learned, Progress, ResultCache, cached_learning, digest
-from ros2_pilco.experiments.common import enable_compile_cache, evaluate_policy, scenario_with, summary_header
+from ros2_pilco.experiments.common import evaluate_policy, scenario_with, summary_header
 from ros2_pilco.experiments.common import trend, write_csv, write_json
 
 SIGMA_PI = (0.01, 0.04, 0.06)  # σ_ε,π of the three learned controllers (Fig. 6-2b)
@@ -114,7 +115,7 @@ def run(name: str, out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,
     study = STUDIES[name]
     start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    enable_compile_cache()
+    enable_jax_x64()  # float64 and the persistent compilation cache
     trials = int(eval_trials or (10 if quick else 100))
     grid = study.quick_grid if quick else study.grid
     sigmas = (QUICK_SIGMA_PI if quick else SIGMA_PI) if study.all_controllers else (BASE_SIGMA,)

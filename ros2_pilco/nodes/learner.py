@@ -18,7 +18,8 @@ observed states; in a relearning session the new policy must also beat the old o
 warm-start cost, in its trial and up to ``confirm_trials`` repetitions,
 ``core.pilco.judge_relearned``) or ``max_trials`` policy trials are done; then the
 controller stays in policy mode with the session's policy chosen by
-``core.pilco.handover_index`` and the learner keeps recording. A trial = set the controller's ``mode``
+``core.pilco.handover_index`` (in a relearning session the old policy stays if no new one
+beat it) and the learner keeps recording. A trial = set the controller's ``mode``
 (SetParameters), reset the plant (``plant/reset``), collect H steps from the stream.
 ``~/retrain`` (ros2_pilco_msgs/Retrain) starts a new session; while one runs it answers
 ``accepted=False`` with a busy message. Progress goes to ``~/status`` and one log line per
@@ -442,8 +443,16 @@ class LearnerNode(Node):
                 break
         reason = "solved" if self.solved else "out of trials"
         final = sess.policy
-        pick = handover_index([(c[0], c[1]) for c in candidates])
-        if pick is not None and candidates[pick][3] is not sess.policy:
+        old_cost = float(np.mean(old_costs)) if old_costs else None
+        pick = handover_index([(c[0], c[1]) for c in candidates], old_cost)
+        if pick is None and candidates and start_policy is not None and old_cost is not None:
+            # no new policy beat the old one under the new noise: keep it (the monitor
+            # follows this session's model, hence the new sigma_pi)
+            final, reason = start_policy, "no new policy beat the old one"
+            self.get_logger().warning(f"session {session}: no new policy beat the old one (best mean cost "
+                                      f"{min(c[1] for c in candidates):.3f}, old policy {old_cost:.3f}); "
+                                      "operating with the old policy")
+        elif pick is not None and candidates[pick][3] is not sess.policy:
             ok, cost, tid, final = candidates[pick]
             self.get_logger().info(f"session {session}: operating with the policy of trial {tid} "
                                    f"({'solved' if ok else 'lowest cost'}, {cost:.3f}), not the last one")

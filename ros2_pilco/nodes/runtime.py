@@ -16,9 +16,9 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *, 
     shutdown, which ends ``spin``; either way the node is destroyed and 0 is
     returned so a supervisor sees a clean exit.
     """
-    rclpy.init(args=args)
     node = None
     try:
+        rclpy.init(args=args)
         node = factory()
         if threads > 1:
             executor = MultiThreadedExecutor(num_threads=threads)

@@ -93,3 +93,13 @@ def test_a_relearned_policy_must_pass_its_confirmation_trials():
     assert judge_relearned(run, [], 2) == (True, 30.0) and kinds == ["policy"]
     run, kinds = _scripted([(True, 9.0)])
     assert judge_relearned(run, old, 0) == (True, 9.0) and kinds == ["policy"]
+
+
+def test_a_relearning_session_keeps_the_old_policy_unless_a_new_one_beats_it():
+    from ros2_pilco.core.pilco import handover_index
+
+    # nothing solved: the cheapest new policy only if it costs less than the old one did
+    assert handover_index([(False, 30.0), (False, 12.0)], old_cost=15.0) == 1
+    assert handover_index([(False, 30.0), (False, 16.0)], old_cost=15.0) is None
+    assert handover_index([(False, 30.0), (True, 14.0), (False, 9.0)], old_cost=15.0) == 1
+    assert handover_index([], old_cost=15.0) is None

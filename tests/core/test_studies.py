@@ -228,3 +228,14 @@ def test_open_loop_optimum_is_attained_on_the_simulated_plant_and_needs_a_linear
                          make_noise("gaussian", 0.0), np.random.default_rng(0))
     assert best < float(point_cost(cost_spec(scn), hold["states_true"][1:]).sum())
     assert open_loop_optimum(load_scenario("cartpole")) is None
+
+
+def test_learned_controllers_are_keyed_by_learning_settings_only():
+    from ros2_pilco.core.scenario import load_scenario
+    from ros2_pilco.experiments.common import digest, learning_settings
+
+    scn = load_scenario("cartpole")
+    same = scn.with_overrides({"apilco.confirm_trials": 0, "apilco.window": 20})
+    other = scn.with_overrides({"learning.policy_iters": 10})
+    assert digest(learning_settings(same)) == digest(learning_settings(scn))
+    assert digest(learning_settings(other)) != digest(learning_settings(scn))

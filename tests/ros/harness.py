@@ -198,6 +198,13 @@ class RosSandbox:
         col.subscription = sub
         return col
 
+    def unsubscribe(self, col: "Collector") -> None:
+        """Stop receiving on ``col``'s topic (its messages so far stay); Python deserialising a
+        50 Hz stream costs the test process a good part of a core."""
+        if col.subscription is not None:
+            self.node.destroy_subscription(col.subscription)
+            col.subscription = None
+
     def call(self, srv_type: Any, service: str, request: Any, timeout: float = 20.0) -> Any:
         client = self.node.create_client(srv_type, service)
         wait_until(client.service_is_ready, timeout, f"service {service} ready")

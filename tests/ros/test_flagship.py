@@ -164,6 +164,8 @@ def test_launched_system_learns_the_swing_up_then_adapts_to_a_noise_step(ros, tm
     wait_until(lambda: any(m.triggered for m in tracker.snapshot()[n_tracker:]), 60, "the chi-square rule to fire")
 
     # ---- A-PILCO: trigger -> variance trial -> relearn -> new policy ----------------------
+    for name in ("truth", "index", "tracker"):  # not needed while relearning: spare the CPU for the learner
+        ros.unsubscribe(topics[name])
     assert all(r.successful for r in set_params(ros, "learner", max_trials=RELEARN_TRIALS))
     assert all(r.successful for r in set_params(ros, "monitor", **{"retrain.enabled": True}))
     status.wait_for(1, timeout=120, where=lambda m: m.session > old_session)
@@ -175,21 +177,28 @@ def test_launched_system_learns_the_swing_up_then_adapts_to_a_noise_step(ros, tm
     assert abs(new.sigma_pi - NEW_SIGMA) < 0.15 * NEW_SIGMA, new.sigma_pi  # σ̂ of the variance trial
     assert policies.last().session == new.session
     assert all(r.successful for r in set_params(ros, "monitor", **{"retrain.enabled": False}))
+    truth = ros.subscribe(JointState, "/pilco/ground_truth", 100000)
+    truth.wait_for(1, timeout=30)  # matched: the evaluation sees each episode from its first sample
     relearned = evaluate(ros, truth, scn, jm, EVAL_EPISODES)
     print(f"old policy at sigma {NEW_SIGMA}: {np.round(old, 2)} (mean {np.mean(old):.2f}); "
           f"relearned (sigma_pi {new.sigma_pi:.4f}): {np.round(relearned, 2)} (mean {np.mean(relearned):.2f}); "
           f"learner costs {np.round(new.trial_costs, 2)}")
+    kept_old = f"session {new.session}: no new policy beat the old one" in launch.output()
     assert launch.stop() == 0, launch.output()[-3000:]
-    report = {"learning_costs": list(final.trial_costs), "at_learned_noise": at_learned_noise,
-              "chi2_false_fire_rate": float(fired.mean()), "longest_firing_run": int(runs.max(initial=0)),
+    report = {"kept_old_policy": kept_old, "learning_costs": list(final.trial_costs),
+              "at_learned_noise": at_learned_noise, "chi2_false_fire_rate": float(fired.mean()), "longest_firing_run": int(runs.max(initial=0)),
               "old": old, "relearned": relearned, "old_mean": float(np.mean(old)),
               "relearned_mean": float(np.mean(relearned)), "sigma_hat": float(new.sigma_pi),
               "relearning_costs": list(new.trial_costs), "seconds_to_learn": t_learned,
               "seconds_total": time.monotonic() - t0}
     (tmp_path / "flagship.json").write_text(json.dumps(report, indent=1))
+    print("flagship:", json.dumps(report))
+    if kept_old:
+        # The learner's guard: no relearned policy beat the old one's warm-start cost within
+        # RELEARN_TRIALS, so it kept the old policy (now tracked at sigma_hat) rather than hand
+        # over a worse one. The pipeline worked; relearning did not pay off in this run.
+        pytest.xfail(f"no relearned policy beat the old one within {RELEARN_TRIALS} trials; old policy kept "
+                     f"(evaluations: {np.mean(old):.2f} before, {np.mean(relearned):.2f} after)")
     if np.mean(relearned) >= np.mean(old):
-        # Known miss (issue 5 open): 6 of 8 runs beat the old policy; the two that did not
-        # started from a robust but mediocre old policy (14.5-15.4 at both noise levels) and
-        # handed over a relearned one that fails some episodes. Reported, not hidden.
         pytest.xfail(f"relearned policy not better under the new noise: old mean {np.mean(old):.2f}, "
                      f"relearned {np.mean(relearned):.2f}")

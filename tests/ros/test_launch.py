@@ -115,3 +115,24 @@ def test_launcher_caps_blas_threads_per_node_unless_the_environment_sets_them(mo
     rc = Launcher([NodeSpec("probe", [sys.executable, "-c", probe], spec.env)], out=out).run()
     assert rc == 1  # the probe exits, which the launcher reports as an unexpected exit
     assert "[probe] threads 1 3" in out.getvalue(), out.getvalue()
+
+
+def test_ctrl_c_while_a_node_is_still_starting_exits_cleanly(ros):
+    """SIGINT during the node's imports (seconds on a loaded machine) or right after: exit 0,
+    no traceback, as a launcher stopping a half-started system expects."""
+    import subprocess
+    import sys
+    import time
+
+    for node, delay in (("controller", 0.2), ("learner", 0.6)):
+        proc = subprocess.Popen([sys.executable, "-m", "ros2_pilco.nodes.start", node, "--ros-args",
+                                 "-r", "__ns:=/pilco"], env=ros.env, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+        assert proc.returncode == 0, out[-2000:]
+        assert "Traceback" not in out, out[-2000:]
+    bad = subprocess.run([sys.executable, "-m", "ros2_pilco.nodes.start", "planet"], env=ros.env,
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "unknown node 'planet'" in bad.stderr
