@@ -18,7 +18,7 @@ import numpy as np
 
 from ros2_pilco import __version__
 from ros2_pilco.core.persistence import save_artifact, save_dataset
-from ros2_pilco.core.pilco import PilcoSession, handover_index, judge_relearned, measurement_noise
+from ros2_pilco.core.pilco import PilcoSession, Verdict, handover_index, judge_relearned, measurement_noise
 from ros2_pilco.core.plants import make_plant, rollout_trial
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario
@@ -144,7 +144,7 @@ def relearning_iterations(session: PilcoSession, system: SimulatedSystem, log_: 
     confirmation trials), then ``handover_index`` picks one. Returns that iteration's index;
     None: none run, or none beat the old policy, and the session goes on with ``old_policy``
     (the controller as learned, which the warm-start trials ran) when given."""
-    tried: list[tuple[bool, float, Policy]] = []
+    tried: list[tuple[Verdict, Policy]] = []
     for _ in range(n_iter):
         m = session.train_model()
         p = session.optimise_policy()
@@ -154,11 +154,10 @@ def relearning_iterations(session: PilcoSession, system: SimulatedSystem, log_: 
             rec = log_.record(session, kind, system.run(lambda y, t: session.policy.action(y)), *timing)
             return bool(rec["solved"]), float(rec["total_cost"])
 
-        ok, cost = judge_relearned(run_trial, old_costs, confirm_trials)
-        tried.append((ok, cost, session.policy))
-    pick = handover_index([(ok, cost) for ok, cost, _ in tried], float(np.mean(old_costs)) if old_costs else None)
+        tried.append((judge_relearned(run_trial, old_costs, confirm_trials), session.policy))
+    pick = handover_index([v for v, _ in tried])
     if pick is not None:
-        session.policy = tried[pick][2]
+        session.policy = tried[pick][1]
     elif tried and old_policy is not None:
         session.policy = old_policy
     return pick

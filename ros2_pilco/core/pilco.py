@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, NamedTuple, Sequence
 
 import numpy as np
 
@@ -86,25 +86,29 @@ def with_sigma_pi(policy: Policy, sigma_pi: float) -> Policy:
     return Policy(params, policy.layout, policy.u_max, sigma_pi=float(sigma_pi))
 
 
-def handover_index(trials: Sequence[tuple[bool, float]], old_cost: float | None = None) -> int | None:
-    """Which policy goes into operation after a session: the last one that solved the task,
-    else the one with the lowest measured total cost; None: none of them (keep the policy at
-    hand).
+class Verdict(NamedTuple):
+    """How a new policy did in its trials (:func:`judge_relearned`)."""
 
-    ``trials``: (solved, total cost) of each policy in order (in a relearning session: the
-    success and mean cost of :func:`judge_relearned`). ``old_cost``: in a relearning session,
-    the old policy's mean warm-start cost under the new noise; a policy that did not succeed is
-    then handed over only if it cost less, so relearning never swaps a working controller for
-    a worse one. Under heavy noise one trial's cost says little (σ = 0.04: 10-35 for the same
-    policy), so the cost rule is a guard against clear failures, not a ranking.
+    success: bool  # solved the task; in a relearning session also :func:`relearn_success`
+    cost: float  # mean total cost over its trials
+    eligible: bool  # may replace the policy at hand (relearning: beat the old one in every trial's mean)
+
+
+def handover_index(verdicts: Sequence[tuple[bool, float, bool]]) -> int | None:
+    """Which policy goes into operation after a session: the last success, else the cheapest
+    eligible one; None: none (keep the policy at hand).
+
+    ``verdicts``: (success, mean cost, eligible) of each new policy in order. Outside a
+    relearning session every policy is eligible, so this is "the last one that solved the
+    task, else the lowest-cost one". In a relearning session only a policy that beat the old
+    one over its trial and all its confirmation trials is eligible, so relearning never swaps
+    the working controller for one measured worse, or measured once.
     """
-    solved = [i for i, (ok, _) in enumerate(trials) if ok]
+    solved = [i for i, v in enumerate(verdicts) if v[0]]
     if solved:
         return solved[-1]
-    if not trials:
-        return None
-    best = min(range(len(trials)), key=lambda i: trials[i][1])
-    return best if old_cost is None or trials[best][1] < old_cost else None
+    eligible = [i for i, v in enumerate(verdicts) if v[2]]
+    return min(eligible, key=lambda i: verdicts[i][1]) if eligible else None
 
 
 def relearn_success(solved: bool | Sequence[bool], cost: float | Sequence[float], old_costs: Sequence[float]) -> bool:
@@ -117,15 +121,17 @@ def relearn_success(solved: bool | Sequence[bool], cost: float | Sequence[float]
 
 
 def judge_relearned(run_trial: Callable[[str], tuple[bool, float]], old_costs: Sequence[float],
-                    confirm_trials: int) -> tuple[bool, float]:
-    """Run a new policy's trial(s) and judge it with :func:`relearn_success`.
+                    confirm_trials: int) -> Verdict:
+    """Run a new policy's trial(s) and judge it.
 
     ``run_trial(kind)`` applies the policy once (kind ``"policy"``, then ``"confirm"``) and
-    returns (solved, total cost). In a relearning session (``old_costs`` given) a policy whose
-    trial counts as a success repeats it up to ``confirm_trials`` times, stopping at the first
-    repetition that breaks the rule: under heavy noise one trial cannot tell a reliable policy
-    from a lucky one (σ = 0.04: 10-35 for the same policy). Returns (success, mean cost over
-    the trials run), the entry :func:`handover_index` ranks.
+    returns (solved, total cost). Outside a relearning session (no ``old_costs``) one trial
+    decides. In a relearning session a policy whose trial cost no more than the old policy's
+    mean warm-start cost repeats it up to ``confirm_trials`` times, stopping as soon as the
+    mean rises above that cost: under heavy noise one trial cannot tell a reliable policy from
+    a lucky one (σ = 0.04: 10-35 for the same policy). It is eligible if its mean stayed at or
+    below the old cost through every repetition, and a success if it also solved the task in
+    each (:func:`relearn_success`).
     """
     solved, costs = [], []
     kind = "policy"
@@ -133,9 +139,13 @@ def judge_relearned(run_trial: Callable[[str], tuple[bool, float]], old_costs: S
         ok, cost = run_trial(kind)
         solved.append(bool(ok))
         costs.append(float(cost))
-        success = relearn_success(solved, costs, old_costs)
-        if not success or not old_costs or len(costs) > int(confirm_trials):
-            return success, float(np.mean(costs))
+        mean = float(np.mean(costs))
+        if not old_costs:
+            return Verdict(all(solved), mean, True)
+        if mean > float(np.mean(old_costs)):
+            return Verdict(False, mean, False)
+        if len(costs) > int(confirm_trials):
+            return Verdict(relearn_success(solved, costs, old_costs), mean, True)
         kind = "confirm"
 
 

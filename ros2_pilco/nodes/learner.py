@@ -51,7 +51,7 @@ from ros2_pilco.core.dataset import Dataset
 from ros2_pilco.core.features import StateLayout
 from ros2_pilco.core.gp import GPPosterior
 from ros2_pilco.core.persistence import Journal, load_artifact, load_dataset, save_artifact, save_dataset
-from ros2_pilco.core.pilco import PilcoSession, handover_index, judge_relearned, with_sigma_pi
+from ros2_pilco.core.pilco import PilcoSession, Verdict, handover_index, judge_relearned, with_sigma_pi
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario, load_scenario
 from ros2_pilco.core.tracker import estimate_sigma
@@ -419,10 +419,10 @@ class LearnerNode(Node):
         for kind in plan[n_done:]:
             self._trial(session, sess, kind, start_policy if kind == "warm_start" else None)
         # The old policy's measured cost under the current noise (its warm-start trials): a
-        # relearned policy must solve the task at no more than that (relearn_success).
+        # relearned policy must beat it (judge_relearned) to replace the old policy.
         old_costs = [c for k, c in zip(self._kinds(sess), self.costs) if k == "warm_start"]
-        # New policies tried by this process: (success, mean cost, trial id, policy) -> handover_index.
-        candidates: list[tuple[bool, float, int, Policy]] = []
+        # New policies tried by this process: (verdict, trial id, policy) -> handover_index.
+        candidates: list[tuple[Verdict, int, Policy]] = []
         confirm = int(v["confirm_trials"])
         while sum(k == "policy" for k in self._kinds(sess)) < int(v["max_trials"]):
             self._learn(session, sess)
@@ -432,30 +432,32 @@ class LearnerNode(Node):
                 results.append((self._trial(session, sess, kind, sess.policy), self.costs[-1]))
                 return results[-1]
 
-            ok, cost = judge_relearned(run_trial, old_costs, confirm)
+            verdict = judge_relearned(run_trial, old_costs, confirm)
             if old_costs:
+                said = "solves the task and beats" if verdict.success else \
+                    "beats (without solving the task)" if verdict.eligible else "does not beat"
                 self.get_logger().info(
-                    f"session {session} trial {tid}: the new policy {'beats' if ok else 'does not beat'} the old "
-                    f"one ({len(results)} trial(s), solved {[r[0] for r in results]}, mean cost {cost:.3f}; old "
-                    f"policy {np.mean(old_costs):.3f} under this noise){'' if ok else '; learning on'}")
-            candidates.append((ok, cost, tid, sess.policy))
-            if ok and v["stop_when_solved"]:
+                    f"session {session} trial {tid}: the new policy {said} the old one ({len(results)} trial(s), "
+                    f"solved {[r[0] for r in results]}, mean cost {verdict.cost:.3f}; old policy "
+                    f"{np.mean(old_costs):.3f} under this noise){'' if verdict.success else '; learning on'}")
+            candidates.append((verdict, tid, sess.policy))
+            if verdict.success and v["stop_when_solved"]:
                 break
         reason = "solved" if self.solved else "out of trials"
         final = sess.policy
-        old_cost = float(np.mean(old_costs)) if old_costs else None
-        pick = handover_index([(c[0], c[1]) for c in candidates], old_cost)
-        if pick is None and candidates and start_policy is not None and old_cost is not None:
+        pick = handover_index([c[0] for c in candidates])
+        if pick is None and candidates and start_policy is not None and old_costs:
             # no new policy beat the old one under the new noise: keep it (the monitor
             # follows this session's model, hence the new sigma_pi)
             final, reason = start_policy, "no new policy beat the old one"
             self.get_logger().warning(f"session {session}: no new policy beat the old one (best mean cost "
-                                      f"{min(c[1] for c in candidates):.3f}, old policy {old_cost:.3f}); "
-                                      "operating with the old policy")
-        elif pick is not None and candidates[pick][3] is not sess.policy:
-            ok, cost, tid, final = candidates[pick]
+                                      f"{min(c[0].cost for c in candidates):.3f}, old policy "
+                                      f"{np.mean(old_costs):.3f}); operating with the old policy")
+        elif pick is not None and candidates[pick][2] is not sess.policy:
+            verdict, tid, final = candidates[pick]
             self.get_logger().info(f"session {session}: operating with the policy of trial {tid} "
-                                   f"({'solved' if ok else 'lowest cost'}, {cost:.3f}), not the last one")
+                                   f"({'solved' if verdict.success else 'lowest cost'}, {verdict.cost:.3f}), "
+                                   "not the last one")
         self._save_policy(final, session, "final", sess.dataset.num_trials)
         self._event({"type": "session_end", "session": session, "solved": self.solved, "reason": reason})
         self.get_logger().info(f"session {session} ended ({reason}) after {self.trial} trials, "

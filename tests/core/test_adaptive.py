@@ -22,7 +22,14 @@ def test_noise_step_is_detected_estimated_and_relearned(tmp_path, capsys):
     kinds = [t["kind"] for t in s["trials"]]
     i = kinds.index("warm")  # relearning starts with the old controller (Section 7-3), then learns
     assert kinds[i + 1:i + 3] == ["policy", "policy"]
-    assert all(t["sigma_pi"] == pytest.approx(s["sigma_hat"]) for t in s["trials"][i:])
+    relearning = [t for t in s["trials"][i:] if t["kind"] != "operate"]
+    assert all(t["sigma_pi"] == pytest.approx(s["sigma_hat"]) for t in relearning)
+    # operation goes on with the handed-over policy: a new one (sigma_pi = sigma_hat), or the
+    # old one (its own sigma_pi) if no new policy beat its warm-start cost (handover_index)
+    end = next(e for e in s["events"] if e["event"] == "relearn_end")
+    after = [t for t in s["trials"][i:] if t["kind"] == "operate"]
+    expected = s["sigma_hat"] if end["handover_trial"] is not None else s["trials"][0]["sigma_pi"]
+    assert after and all(t["sigma_pi"] == pytest.approx(expected) for t in after)
     assert s["comparison"]["trials"] == 4 and len(s["comparison"]["new_policy_costs"]) == 4
     for name in ("sigma_tracking.png", "chi2.png", "cost_over_time.png"):
         assert (out / name).stat().st_size > 1000

@@ -41,12 +41,16 @@ def test_learn_rejects_bad_scenario_with_a_clear_error(tmp_path, capsys):
     assert "bad.yaml" in capsys.readouterr().err
 
 
-def test_handover_prefers_the_last_solved_trial_then_the_lowest_cost():
+def test_handover_prefers_the_last_success_then_the_cheapest_eligible_policy():
     from ros2_pilco.core.pilco import handover_index
 
     assert handover_index([]) is None
-    assert handover_index([(False, 30.0), (False, 12.0), (False, 20.0)]) == 1
-    assert handover_index([(True, 9.0), (False, 5.0), (True, 11.0), (False, 4.0)]) == 2
+    # a first session: every policy is eligible
+    assert handover_index([(False, 30.0, True), (False, 12.0, True), (False, 20.0, True)]) == 1
+    assert handover_index([(True, 9.0, True), (False, 5.0, True), (True, 11.0, True), (False, 4.0, True)]) == 2
+    # relearning: only a policy that beat the old one in all its trials may replace it
+    assert handover_index([(False, 30.0, False), (False, 12.0, True), (False, 9.0, False)]) == 1
+    assert handover_index([(False, 30.0, False), (False, 16.0, False)]) is None  # keep the old policy
 
 
 def test_a_relearned_policy_succeeds_only_at_no_more_than_the_old_policys_cost():
@@ -73,33 +77,26 @@ def _scripted(results):
 
 
 def test_a_relearned_policy_must_pass_its_confirmation_trials():
-    from ros2_pilco.core.pilco import judge_relearned
+    from ros2_pilco.core.pilco import Verdict, judge_relearned
 
     old = [15.0, 16.0]  # the old policy's warm-start trials: mean 15.5
     run, kinds = _scripted([(True, 9.0), (True, 12.0), (True, 11.0)])
-    assert judge_relearned(run, old, 2) == (True, pytest.approx(32.0 / 3))
+    assert judge_relearned(run, old, 2) == Verdict(True, pytest.approx(32.0 / 3), True)
     assert kinds == ["policy", "confirm", "confirm"]
-    # a lucky first trial: the first confirmation fails the task, the policy is not accepted
+    # a lucky first trial: the first confirmation costs so much that the mean passes the old cost
     run, kinds = _scripted([(True, 8.0), (False, 35.0), (True, 9.0)])
-    assert judge_relearned(run, old, 2) == (False, pytest.approx(21.5))
+    assert judge_relearned(run, old, 2) == Verdict(False, pytest.approx(21.5), False)
     assert kinds == ["policy", "confirm"]
+    # cheaper than the old policy every time, but one trial does not solve the task: eligible only
+    run, kinds = _scripted([(True, 10.0), (False, 14.0), (True, 9.0)])
+    assert judge_relearned(run, old, 2) == Verdict(False, pytest.approx(11.0), True)
     # solved each time, but the mean drifts above the old policy's cost
     run, kinds = _scripted([(True, 14.0), (True, 18.0), (True, 9.0)])
-    assert judge_relearned(run, old, 2) == (False, pytest.approx(16.0))
-    # a failed policy trial is not repeated; nor is anything outside a relearning session
+    assert judge_relearned(run, old, 2) == Verdict(False, pytest.approx(16.0), False)
+    # a policy dearer than the old one is not repeated; nor is anything outside a relearning session
     run, kinds = _scripted([(False, 30.0)])
-    assert judge_relearned(run, old, 2) == (False, 30.0) and kinds == ["policy"]
+    assert judge_relearned(run, old, 2) == Verdict(False, 30.0, False) and kinds == ["policy"]
     run, kinds = _scripted([(True, 30.0)])
-    assert judge_relearned(run, [], 2) == (True, 30.0) and kinds == ["policy"]
+    assert judge_relearned(run, [], 2) == Verdict(True, 30.0, True) and kinds == ["policy"]
     run, kinds = _scripted([(True, 9.0)])
-    assert judge_relearned(run, old, 0) == (True, 9.0) and kinds == ["policy"]
-
-
-def test_a_relearning_session_keeps_the_old_policy_unless_a_new_one_beats_it():
-    from ros2_pilco.core.pilco import handover_index
-
-    # nothing solved: the cheapest new policy only if it costs less than the old one did
-    assert handover_index([(False, 30.0), (False, 12.0)], old_cost=15.0) == 1
-    assert handover_index([(False, 30.0), (False, 16.0)], old_cost=15.0) is None
-    assert handover_index([(False, 30.0), (True, 14.0), (False, 9.0)], old_cost=15.0) == 1
-    assert handover_index([], old_cost=15.0) is None
+    assert judge_relearned(run, old, 0) == Verdict(True, 9.0, True) and kinds == ["policy"]
