@@ -30,7 +30,7 @@ from ros2_pilco.core.offline import relearning_iterations, versions
 from ros2_pilco.core.pilco import PilcoSession
 from ros2_pilco.core.residuals import normalised, one_step
 from ros2_pilco.core.scenario import Scenario
-from ros2_pilco.core.tracker import TrackerConfig, VarianceTracker, estimate_sigma
+from ros2_pilco.core.tracker import TrackerConfig, VarianceTracker, estimate_sigma, noise_changed
 from ros2_pilco.core.validation import residual_report
 
 
@@ -111,7 +111,7 @@ def run_adaptive(scn: Scenario, *, seed: int, schedule: str, learn_trials: int, 
             t_k = float(traj["times"][k + 1]) - t_op
             series["t"].append(t_k)
             series["true_sigma"].append(float(traj["noise_sigma"][k + 1, 0]))
-            series["sigma_pi"].append(float(session.sigma_pi))
+            series["sigma_pi"].append(float(np.mean(tracker.sigma_pi)))  # the reference the tracker uses
             series["sigma_hat"].append(float(st.sigma_hat) if st.ready else None)
             series["chi2"].append([float(v) for v in st.chi2] if st.ready else None)
             series["lower"].append(float(st.lower) if st.ready else None)
@@ -122,12 +122,19 @@ def run_adaptive(scn: Scenario, *, seed: int, schedule: str, learn_trials: int, 
         rec["operate_time"] = float(traj["times"][0]) - t_op
         if fired is None or relearned:
             continue
-        relearned = True
         events.append({"event": "trigger", "t": fired, "true_sigma": system.sigma()})
         progress(f"trigger at t = {fired:.1f} s (true sigma {system.sigma():.3f}); variance trial "
                  f"{scn.apilco.variance_trial_duration:.0f} s")
         vt = variance_trial(session, system, scn.apilco.variance_trial_duration)
         events.append({"event": "variance_trial", "t": vt["start_time"] - t_op, **vt})
+        if not noise_changed(vt["sigma_hat"], session.sigma_pi, scn.apilco.false_alarm_tolerance):
+            events.append({"event": "false_alarm", "t": system.clock - t_op, "sigma_hat": vt["sigma_hat"]})
+            progress(f"variance trial: sigma_hat = {vt['sigma_hat']:.4f}, within "
+                     f"{scn.apilco.false_alarm_tolerance:.0%} of sigma_pi {session.sigma_pi:.4f}: false alarm, "
+                     "operating on")
+            tracker.reset(session.sigma_pi)
+            continue
+        relearned = True
         progress(f"variance trial: sigma_hat = {vt['sigma_hat']:.4f} (raw fluctuation "
                  f"{vt['sigma_hat_raw_fluctuation']:.4f}, true {vt['true_sigma']:.4f}); relearning")
         old = session

@@ -295,6 +295,20 @@ def estimate_sigma(residuals: Any, weights: Sequence[float]) -> float:
     return float(np.sqrt(w @ np.var(r, axis=0, ddof=1)))
 
 
+def noise_changed(sigma_hat: float, sigma_pi: float, tolerance: float) -> bool:
+    """Whether the variance trial's σ̂ (Eq. 7-5) differs from σ_ε,π, the noise the policy at
+    hand was learned for, by more than ``tolerance`` (relative).
+
+    The χ² rule also fires when model error, not noise, puts the residuals out of bounds (a
+    policy operating where the model has little data; cf. the biased θ̇ of Figure 7-2a). The
+    variance trial measures the noise itself, so a σ̂ within the tolerance marks a false
+    alarm: relearning would only repeat the old session. Unknown σ_ε,π (<= 0): changed.
+    """
+    if not (sigma_pi > 0 and np.isfinite(sigma_hat)):
+        return True
+    return bool(abs(float(sigma_hat) / float(sigma_pi) - 1.0) > float(tolerance))
+
+
 @dataclasses.dataclass(frozen=True)
 class TrackHistory:
     """``track`` output over T samples; a rejected row repeats the previous status."""

@@ -54,7 +54,7 @@ from ros2_pilco.core.persistence import Journal, load_artifact, load_dataset, sa
 from ros2_pilco.core.pilco import PilcoSession, Verdict, handover_index, judge_relearned, with_sigma_pi
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario, load_scenario
-from ros2_pilco.core.tracker import estimate_sigma
+from ros2_pilco.core.tracker import estimate_sigma, noise_changed
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, declare
 from ros2_pilco.nodes.runtime import run_node
@@ -409,6 +409,10 @@ class LearnerNode(Node):
         self.data_points = sess.dataset.n
         if cfg.get("variance_trial") and "variance" not in kinds:
             sigma = self._variance_trial(session, sess)
+            if sigma is not None and start_policy is not None and not noise_changed(
+                    sigma, start_policy.sigma_pi, self.scn.apilco.false_alarm_tolerance):
+                self._false_alarm(session, sigma, start_policy)
+                return
             if sigma is not None:
                 self.sigma_pi = sigma
                 sess.policy = with_sigma_pi(sess.policy, sigma)
@@ -463,6 +467,17 @@ class LearnerNode(Node):
         self.get_logger().info(f"session {session} ended ({reason}) after {self.trial} trials, "
                                f"costs {[round(c, 2) for c in self.costs]}")
         self.policy = final
+        self._operate()
+
+    def _false_alarm(self, session: int, sigma: float, policy: Policy) -> None:
+        """The variance trial found the noise the policy was learned for: no relearning."""
+        self.get_logger().warning(
+            f"session {session}: the variance trial measured sigma {sigma:.4g}, within "
+            f"{self.scn.apilco.false_alarm_tolerance:.0%} of the policy's sigma_pi {policy.sigma_pi:.4g}: the "
+            "trigger was a false alarm (model error, not noise); operating on with the same policy")
+        self.sigma_pi = policy.sigma_pi
+        self._event({"type": "session_end", "session": session, "solved": False, "reason": "false alarm"})
+        self.policy = policy
         self._operate()
 
     @staticmethod

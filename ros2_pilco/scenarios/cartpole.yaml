@@ -86,3 +86,5 @@ apilco:                       # chapter 7
                               # measure of the old policy under the new noise (relearn_success)
   confirm_trials: 2           # a relearned policy that beats the old one repeats its trial up to
                               # this many times, and must keep beating it, before it counts
+  false_alarm_tolerance: 0.2  # a variance trial finding sigma within 20 % of the policy's sigma_pi
+                              # means the chi^2 rule fired on model error: no relearning

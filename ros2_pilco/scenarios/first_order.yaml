@@ -69,3 +69,4 @@ apilco:
   variance_trial_duration: 50.0
   warm_start_trials: 1
   confirm_trials: 2
+  false_alarm_tolerance: 0.2

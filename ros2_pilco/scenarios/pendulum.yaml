@@ -84,3 +84,4 @@ apilco:                       # chapter 7 settings transferred; both states obse
   variance_trial_duration: 50.0
   warm_start_trials: 1
   confirm_trials: 2
+  false_alarm_tolerance: 0.2

@@ -66,3 +66,4 @@ apilco:                       # settings used if enabled; w of Eq. (7-5) over bo
   variance_trial_duration: 50.0
   warm_start_trials: 1
   confirm_trials: 2
+  false_alarm_tolerance: 0.2

@@ -307,3 +307,13 @@ def test_estimate_sigma_squared_is_unbiased() -> None:
 def test_estimate_sigma_rejects_bad_input(res: np.ndarray, w: tuple) -> None:
     with pytest.raises(ValueError):
         estimate_sigma(res, w)
+
+
+def test_a_variance_trial_within_the_tolerance_of_sigma_pi_is_a_false_alarm():
+    from ros2_pilco.core.tracker import noise_changed
+
+    assert not noise_changed(0.0108, 0.01, 0.2)  # model error fired the rule, the noise is as before
+    assert not noise_changed(0.0085, 0.01, 0.2)
+    assert noise_changed(0.0203, 0.01, 0.2) and noise_changed(0.0407, 0.01, 0.2)  # 0.01 -> 0.02, 0.04
+    assert noise_changed(0.0075, 0.01, 0.2)  # a drop counts too
+    assert noise_changed(0.01, 0.0, 0.2) and noise_changed(float("nan"), 0.01, 0.2)  # unknown: relearn

@@ -14,9 +14,10 @@ test). The tests judge everything themselves from /pilco/ground_truth:
    σ_ε,π = σ̂ from the old policy (two warm-start trials, then policy trials until a new
    policy solves the task at no more than the old policy's mean warm-start cost in its trial
    and in two confirmation trials, at most ``RELEARN_TRIALS`` policy trials), publishes new
-   policies and operates again with the best one. The same evaluation with that policy should
-   give a lower mean cost than the old one; when it does not, the test reports an expected
-   failure (xfail) with both means, since the pipeline itself worked.
+   policies and operates again with the one chosen by ``core.pilco.handover_index`` (the old
+   one if no new policy beat it). The same evaluation with that policy should give a lower
+   mean cost than the old one; when it does not, or the old policy was kept, the test reports
+   an expected failure (xfail) with both means, since the pipeline itself worked.
 
 Both run as one slow-marked test in the suite (one learning session instead of two). The
 figures go to stdout and to ``flagship.json`` in the test's directory.
@@ -51,8 +52,8 @@ TIMEOUT = float(os.environ.get("ROS2_PILCO_FLAGSHIP_TIMEOUT", 2700))
 EVAL_EPISODES = 12
 NEW_SIGMA = 0.04
 MAX_TRIALS = 15  # policy trials per session (the bound); online runs needed 2-8, offline 3-4
-RELEARN_TRIALS = 6  # at most this many policy trials in the relearning session (after two warm-start trials;
-# online runs stopped after 5, 8 and 5; the handed-over policy came from trial <= 5 each time)
+RELEARN_TRIALS = 6  # at most this many policy trials in the relearning session, after two warm-start trials
+# (each promising one also gets up to two confirmation trials: a few seconds, no learning)
 
 
 def episodes(truth: list[JointState], index: list[UInt64MultiArray], jm: conv.JointMap) -> dict[int, np.ndarray]:
