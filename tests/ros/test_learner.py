@@ -129,3 +129,39 @@ def test_busy_retrain_short_session_and_resume_in_operation(ros, tmp_path):
     policies.wait_for(1, timeout=20, where=lambda m: m.session == 2)
     for p in (learner, plant, ctrl):
         assert p.stop() == 0, p.output()
+
+
+def test_a_variance_trial_at_unchanged_noise_is_a_false_alarm_and_a_real_change_relearns(ros, tmp_path):
+    """A retrain whose variance trial finds the policy's own sigma_pi ends without relearning
+    (the chi-square rule fired on model error); after a real noise step the same request relearns."""
+    from tests.ros.node_helpers import second_order_scenario, set_params
+
+    scn = second_order_scenario(tmp_path, **{"learning.policy_iters": 20, "learning.gp_restarts": 0})
+    data = tmp_path / "data"
+    common = {"scenario": str(scn)}
+    learner = start_node(ros, "learner", params={**common, "data_dir": str(data), "max_trials": 1,
+                                                 "status_period": 0.1, "variance_trial_duration": 20.0,
+                                                 "service_timeout": 30.0})
+    ctrl = start_node(ros, "controller", params=common)
+    start_node(ros, "plant", params={**common, "mode": "lockstep", "command_timeout": 2.0})
+    status = ros.subscribe(LearnerStatus, f"{NS}/learner/status", conv.STATUS_QOS)
+    first = status.wait_for(1, timeout=240, where=lambda m: m.phase == "operating" and m.session == 1)[-1]
+    assert first.trial == 2 and abs(first.sigma_pi - 0.01) < 1e-12  # 1 random + 1 policy trial
+
+    # the monitor's chi-square rule fired, but the noise is still sigma = 0.01
+    req = Retrain.Request(sigma_pi=0.03, warm_start_trials=1, variance_trial=True, reason="model error")
+    assert ros.call(Retrain, f"{NS}/learner/retrain", req).accepted
+    second = status.wait_for(1, timeout=120, where=lambda m: m.phase == "operating" and m.session == 2)[-1]
+    assert second.trial == 1 and abs(second.sigma_pi - 0.01) < 1e-12, second  # only the variance trial
+    assert "the trigger was a false alarm" in learner.output(), learner.output()[-3000:]
+    ends = [r for r in Journal(data / "journal.jsonl").replay() if r["type"] == "session_end"]
+    assert ends[-1]["session"] == 2 and ends[-1]["reason"] == "false alarm"
+    assert not (data / "trials" / "s002_t001_warm_start.npz").exists()
+
+    # a real change: the plant's sigma steps to 0.04, and the same request relearns
+    assert all(r.successful for r in set_params(ros, "plant", **{"noise.std": 0.04}))
+    assert ros.call(Retrain, f"{NS}/learner/retrain", req).accepted
+    status.wait_for(1, timeout=120, where=lambda m: m.session == 3 and m.phase == "warm_start_trial")
+    third = status.wait_for(1, timeout=240, where=lambda m: m.phase == "operating" and m.session == 3)[-1]
+    assert abs(third.sigma_pi - 0.04) < 0.15 * 0.04, third.sigma_pi
+    assert learner.stop() == 0 and ctrl.stop() == 0
