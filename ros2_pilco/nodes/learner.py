@@ -411,7 +411,7 @@ class LearnerNode(Node):
             sigma = self._variance_trial(session, sess)
             if sigma is not None and start_policy is not None and not noise_changed(
                     sigma, start_policy.sigma_pi, self.scn.apilco.false_alarm_tolerance):
-                self._false_alarm(session, sigma, start_policy)
+                self._false_alarm(session, sigma, start_policy, float(cfg["sigma_pi"]))
                 return
             if sigma is not None:
                 self.sigma_pi = sigma
@@ -469,13 +469,31 @@ class LearnerNode(Node):
         self.policy = final
         self._operate()
 
-    def _false_alarm(self, session: int, sigma: float, policy: Policy) -> None:
-        """The variance trial found the noise the policy was learned for: no relearning."""
+    def _false_alarm(self, session: int, sigma: float, policy: Policy, observed: float) -> None:
+        """The variance trial found the noise the policy was learned for: no relearning.
+
+        The residuals of the current model were at ``observed`` (the monitor's σ̂ in the
+        request), above what the noise explains: model error. The model goes out again with
+        that level as its tracking reference (``GPModel.sigma_pi``, never below the policy's
+        σ_ε,π), so the monitor stops firing on the same error and still sees a real step.
+        """
         self.get_logger().warning(
             f"session {session}: the variance trial measured sigma {sigma:.4g}, within "
             f"{self.scn.apilco.false_alarm_tolerance:.0%} of the policy's sigma_pi {policy.sigma_pi:.4g}: the "
             "trigger was a false alarm (model error, not noise); operating on with the same policy")
         self.sigma_pi = policy.sigma_pi
+        if self.model is not None:
+            reference = max(float(observed), float(policy.sigma_pi))
+            post, lay = self.model
+            arrays = {k: np.asarray(a, dtype=float) for k, a in post._asdict().items() if a is not None}
+            meta = {"state_dim": lay.state_dim, "angle_idx": list(lay.angle_idx),
+                    "action_dim": self.scn.control_dim, "sigma_pi": reference}
+            path = f"models/s{session:03d}_false_alarm.npz"
+            save_artifact(self.data_dir / path, "gp_model", arrays, dict(meta, session=session, after_trials=0))
+            self._event({"type": "model", "session": session, "after_trials": 0, "artifact": path,
+                         "seconds": 0.0, "points": int(post.X.shape[0])})
+            self.pub_model.publish(conv.model_msg(arrays, meta, session=session, trial=self.trial))
+            self.get_logger().info(f"model republished with tracking reference sigma {reference:.4g}")
         self._event({"type": "session_end", "session": session, "solved": False, "reason": "false alarm"})
         self.policy = policy
         self._operate()

@@ -14,7 +14,7 @@ from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import load_scenario
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.learner import load_trial
-from ros2_pilco_msgs.msg import LearnerStatus
+from ros2_pilco_msgs.msg import GPModel, LearnerStatus
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
 from ros2_pilco_msgs.srv import Retrain
 from tests.ros.harness import wait_until
@@ -148,7 +148,8 @@ def test_a_variance_trial_at_unchanged_noise_is_a_false_alarm_and_a_real_change_
     first = status.wait_for(1, timeout=240, where=lambda m: m.phase == "operating" and m.session == 1)[-1]
     assert first.trial == 2 and abs(first.sigma_pi - 0.01) < 1e-12  # 1 random + 1 policy trial
 
-    # the monitor's chi-square rule fired, but the noise is still sigma = 0.01
+    models = ros.subscribe(GPModel, f"{NS}/model", conv.LATCHED_QOS)
+    # the monitor's chi-square rule fired (its sigma_hat 0.03), but the noise is still sigma = 0.01
     req = Retrain.Request(sigma_pi=0.03, warm_start_trials=1, variance_trial=True, reason="model error")
     assert ros.call(Retrain, f"{NS}/learner/retrain", req).accepted
     second = status.wait_for(1, timeout=120, where=lambda m: m.phase == "operating" and m.session == 2)[-1]
@@ -157,6 +158,9 @@ def test_a_variance_trial_at_unchanged_noise_is_a_false_alarm_and_a_real_change_
     ends = [r for r in Journal(data / "journal.jsonl").replay() if r["type"] == "session_end"]
     assert ends[-1]["session"] == 2 and ends[-1]["reason"] == "false alarm"
     assert not (data / "trials" / "s002_t001_warm_start.npz").exists()
+    # the model goes out again with the residual level the monitor saw (0.03) as its reference
+    republished = models.wait_for(1, timeout=20, where=lambda m: m.session == 2)[-1]
+    assert abs(republished.sigma_pi - 0.03) < 1e-12 and (data / "models" / "s002_false_alarm.npz").exists()
 
     # a real change: the plant's sigma steps to 0.04, and the same request relearns
     assert all(r.successful for r in set_params(ros, "plant", **{"noise.std": 0.04}))
