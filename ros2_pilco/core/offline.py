@@ -122,29 +122,14 @@ def collect_random(session: PilcoSession, system: SimulatedSystem, n: int) -> tu
 
 
 def learning_iterations(session: PilcoSession, system: SimulatedSystem, log_: TrialLog, n_iter: int, *,
-                        stop_when_solved: bool = False) -> list[tuple[bool, float, Policy]]:
-    """Algorithm 3.1 steps 2-4, ``n_iter`` times; returns (solved, total cost, policy) per trial."""
+                        stop_when_solved: bool = False, old_costs: Sequence[float] = (),
+                        confirm_trials: int = 0) -> list[tuple[Verdict, Policy]]:
+    """Algorithm 3.1 steps 2-4, ``n_iter`` times; returns each new policy with its verdict.
+
+    Each policy is applied and judged by ``judge_relearned``: one trial, or in a relearning
+    session (``old_costs``: the old policy's warm-start costs) up to ``confirm_trials`` more.
+    """
     tried = []
-    for _ in range(n_iter):
-        m = session.train_model()
-        p = session.optimise_policy()
-        rec = log_.record(session, "policy", system.run(lambda y, t: session.policy.action(y)), m, p)
-        tried.append((bool(rec["solved"]), float(rec["total_cost"]), session.policy))
-        if stop_when_solved and rec["solved"]:
-            break
-    return tried
-
-
-def relearning_iterations(session: PilcoSession, system: SimulatedSystem, log_: TrialLog, n_iter: int,
-                          old_costs: Sequence[float], confirm_trials: int = 0,
-                          old_policy: Policy | None = None) -> int | None:
-    """``n_iter`` learning iterations of a relearning session (Section 7-3), ending with the
-    policy the learner node hands over: each new policy is judged by ``judge_relearned``
-    against the old policy's warm-start costs ``old_costs`` (with up to ``confirm_trials``
-    confirmation trials), then ``handover_index`` picks one. Returns that iteration's index;
-    None: none run, or none beat the old policy, and the session goes on with ``old_policy``
-    (the controller as learned, which the warm-start trials ran) when given."""
-    tried: list[tuple[Verdict, Policy]] = []
     for _ in range(n_iter):
         m = session.train_model()
         p = session.optimise_policy()
@@ -154,7 +139,23 @@ def relearning_iterations(session: PilcoSession, system: SimulatedSystem, log_: 
             rec = log_.record(session, kind, system.run(lambda y, t: session.policy.action(y)), *timing)
             return bool(rec["solved"]), float(rec["total_cost"])
 
-        tried.append((judge_relearned(run_trial, old_costs, confirm_trials), session.policy))
+        verdict = judge_relearned(run_trial, old_costs, confirm_trials)
+        tried.append((verdict, session.policy))
+        if stop_when_solved and verdict.success:
+            break
+    return tried
+
+
+def relearning_iterations(session: PilcoSession, system: SimulatedSystem, log_: TrialLog, n_iter: int,
+                          old_costs: Sequence[float], confirm_trials: int = 0,
+                          old_policy: Policy | None = None) -> int | None:
+    """``n_iter`` learning iterations of a relearning session (Section 7-3), ending with the
+    policy the learner node hands over: each new policy is judged against the old policy's
+    warm-start costs ``old_costs`` (with up to ``confirm_trials`` confirmation trials), then
+    ``handover_index`` picks one. Returns that iteration's index; None: none run, or none beat
+    the old policy, and the session goes on with ``old_policy`` (the controller as learned,
+    which the warm-start trials ran) when given."""
+    tried = learning_iterations(session, system, log_, n_iter, old_costs=old_costs, confirm_trials=confirm_trials)
     pick = handover_index([v for v, _ in tried])
     if pick is not None:
         session.policy = tried[pick][1]

@@ -238,8 +238,14 @@ class PilcoSession:
         """(arrays, meta) of the GP model for persistence and the GPModel message."""
         if self.model is None:
             raise RuntimeError("no model trained yet")
-        m = self.model
-        arrays = {k: np.asarray(v, dtype=float) for k, v in m._asdict().items() if v is not None}
-        meta = {"state_dim": self.layout.state_dim, "angle_idx": list(self.layout.angle_idx),
-                "action_dim": self.scenario.control_dim, "sigma_pi": self.sigma_pi}
-        return arrays, meta
+        return model_arrays(self.model, self.layout, self.scenario.control_dim, self.sigma_pi)
+
+
+def model_arrays(model: GPPosterior, layout: StateLayout, action_dim: int,
+                 sigma_pi: float) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """(arrays, meta) of a GP model for persistence and the GPModel message; ``sigma_pi`` is
+    the noise the monitor is to expect with it (``GPModel.sigma_pi``)."""
+    arrays = {k: np.asarray(v, dtype=float) for k, v in model._asdict().items() if v is not None}
+    meta = {"state_dim": layout.state_dim, "angle_idx": list(layout.angle_idx), "action_dim": int(action_dim),
+            "sigma_pi": float(sigma_pi)}
+    return arrays, meta

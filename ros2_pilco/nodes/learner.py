@@ -51,7 +51,7 @@ from ros2_pilco.core.dataset import Dataset
 from ros2_pilco.core.features import StateLayout
 from ros2_pilco.core.gp import GPPosterior
 from ros2_pilco.core.persistence import Journal, load_artifact, load_dataset, save_artifact, save_dataset
-from ros2_pilco.core.pilco import PilcoSession, Verdict, handover_index, judge_relearned, with_sigma_pi
+from ros2_pilco.core.pilco import PilcoSession, Verdict, handover_index, judge_relearned, model_arrays, with_sigma_pi
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario, load_scenario
 from ros2_pilco.core.tracker import estimate_sigma, noise_changed
@@ -485,18 +485,22 @@ class LearnerNode(Node):
         if self.model is not None:
             reference = max(float(observed), float(policy.sigma_pi))
             post, lay = self.model
-            arrays = {k: np.asarray(a, dtype=float) for k, a in post._asdict().items() if a is not None}
-            meta = {"state_dim": lay.state_dim, "angle_idx": list(lay.angle_idx),
-                    "action_dim": self.scn.control_dim, "sigma_pi": reference}
-            path = f"models/s{session:03d}_false_alarm.npz"
-            save_artifact(self.data_dir / path, "gp_model", arrays, dict(meta, session=session, after_trials=0))
-            self._event({"type": "model", "session": session, "after_trials": 0, "artifact": path,
-                         "seconds": 0.0, "points": int(post.X.shape[0])})
-            self.pub_model.publish(conv.model_msg(arrays, meta, session=session, trial=self.trial))
+            self._store_model(model_arrays(post, lay, self.scn.control_dim, reference), session, "false_alarm", 0,
+                              trial=self.trial)
             self.get_logger().info(f"model republished with tracking reference sigma {reference:.4g}")
         self._event({"type": "session_end", "session": session, "solved": False, "reason": "false alarm"})
         self.policy = policy
         self._operate()
+
+    def _store_model(self, model: tuple[dict[str, np.ndarray], dict[str, Any]], session: int, tag: str,
+                     after: int, *, seconds: float = 0.0, trial: int | None = None) -> None:
+        """Save a model's (arrays, meta) as an artefact, journal it and publish it on ``model``."""
+        arrays, meta = model
+        path = f"models/s{session:03d}_{tag}.npz"
+        save_artifact(self.data_dir / path, "gp_model", arrays, dict(meta, session=session, after_trials=after))
+        self._event({"type": "model", "session": session, "after_trials": after, "artifact": path,
+                     "seconds": seconds, "points": int(arrays["X"].shape[0])})
+        self.pub_model.publish(conv.model_msg(arrays, meta, session=session, trial=after if trial is None else trial))
 
     @staticmethod
     def _kinds(sess: PilcoSession) -> list[str]:
@@ -508,15 +512,9 @@ class LearnerNode(Node):
         self._set_phase("training_model")
         info = sess.train_model()
         self.model_s = float(info["seconds"])
-        arrays, meta = sess.model_arrays()
-        arrays = {k: a for k, a in arrays.items() if a is not None and np.asarray(a).dtype.kind == "f"}
         n = sess.dataset.num_trials
-        path = f"models/s{session:03d}_after{n:03d}.npz"
-        save_artifact(self.data_dir / path, "gp_model", arrays, dict(meta, session=session, after_trials=n))
-        self._event({"type": "model", "session": session, "after_trials": n, "artifact": path,
-                     "seconds": self.model_s, "points": info.get("points")})
         self.model = (sess.model, sess.layout)  # type: ignore[assignment]
-        self.pub_model.publish(conv.model_msg(arrays, meta, session=session, trial=n))
+        self._store_model(sess.model_arrays(), session, f"after{n:03d}", n, seconds=self.model_s)
         self._check_stop()
         self._set_phase("optimising_policy")
 
