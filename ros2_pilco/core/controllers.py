@@ -260,6 +260,23 @@ def flatten(params: ControllerParams) -> np.ndarray:
     return np.concatenate([np.ravel(np.asarray(getattr(params, f), dtype=float)) for f in fields])
 
 
+#: Policy-search range of the controllers' log length-scales: 0.01 to 100 in the units of each
+#: input feature (Section 4-1 starts them at 1 and 0.7). Unbounded, an RBF-10 cart-pole search
+#: ran them to e^14-e^27 in its first iterations: a controller constant in all but one input,
+#: whose gradient in them vanishes, so it never recovered (38.1-38.9 per trial, hanging down).
+LOG_ELL_RANGE = (float(np.log(1e-2)), float(np.log(1e2)))
+
+
+def search_bounds(params: ControllerParams) -> list[tuple[float | None, float | None]]:
+    """L-BFGS-B bounds, one per entry of :func:`flatten`: log length-scales within
+    :data:`LOG_ELL_RANGE`, every other entry free."""
+    validate(params, check_values=False)
+    out: list[tuple[float | None, float | None]] = []
+    for f in _TRAINABLE[type(params)]:
+        out += [LOG_ELL_RANGE if f == "log_ell" else (None, None)] * int(np.size(getattr(params, f)))
+    return out
+
+
 def unflatten(vec: Array, like: ControllerParams) -> ControllerParams:
     """Rebuild params of the same type/shapes as ``like`` from ``vec`` (xp-generic).
 

@@ -156,7 +156,7 @@ def relearning_iterations(session: PilcoSession, system: SimulatedSystem, log_: 
     the old policy, and the session goes on with ``old_policy`` (the controller as learned,
     which the warm-start trials ran) when given."""
     tried = learning_iterations(session, system, log_, n_iter, old_costs=old_costs, confirm_trials=confirm_trials)
-    pick = handover_index([v for v, _ in tried])
+    pick = handover_index([v for v, _ in tried], relearning=bool(old_costs))
     if pick is not None:
         session.policy = tried[pick][1]
     elif tried and old_policy is not None:

@@ -94,21 +94,26 @@ class Verdict(NamedTuple):
     eligible: bool  # may replace the policy at hand (relearning: beat the old one in every trial's mean)
 
 
-def handover_index(verdicts: Sequence[tuple[bool, float, bool]]) -> int | None:
-    """Which policy goes into operation after a session: the last success, else the cheapest
-    eligible one; None: none (keep the policy at hand).
+def handover_index(verdicts: Sequence[tuple[bool, float, bool]], relearning: bool = False) -> int | None:
+    """Which policy goes into operation after a session; None: none (keep the policy at hand).
 
-    ``verdicts``: (success, mean cost, eligible) of each new policy in order. Outside a
-    relearning session every policy is eligible, so this is "the last one that solved the
-    task, else the lowest-cost one". In a relearning session only a policy that beat the old
-    one over its trial and all its confirmation trials is eligible, so relearning never swaps
-    the working controller for one measured worse, or measured once.
+    ``verdicts``: (success, mean cost, eligible) of each new policy in order. The last
+    success wins. Otherwise, in a first session (every policy eligible), the lowest-cost
+    one: trial costs there range from a failed swing (~40) to a balance (~8). In a
+    relearning session (``relearning``) only a policy that beat the old one over its trial
+    and all its confirmation trials is eligible, so relearning never swaps the working
+    controller for one measured worse, or measured once; among those the last one, learned
+    from the most data at the new noise. Their means of at most 1 + ``confirm_trials``
+    trials do not rank them (offline, cart-pole at σ = 0.04: the cheapest of five eligible
+    policies, 10.4 over three trials, averaged 19.5 over 20, the last one 14.2).
     """
     solved = [i for i, v in enumerate(verdicts) if v[0]]
     if solved:
         return solved[-1]
     eligible = [i for i, v in enumerate(verdicts) if v[2]]
-    return min(eligible, key=lambda i: verdicts[i][1]) if eligible else None
+    if not eligible:
+        return None
+    return eligible[-1] if relearning else min(eligible, key=lambda i: verdicts[i][1])
 
 
 def relearn_success(solved: bool | Sequence[bool], cost: float | Sequence[float], old_costs: Sequence[float]) -> bool:

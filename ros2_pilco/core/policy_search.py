@@ -125,7 +125,8 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
                     s0: np.ndarray, spec: RolloutSpec, *, max_iter: int = 150,
                     progress: Callable[[str], None] | None = None,
                     should_stop: Callable[[], None] | None = None) -> PolicySearchResult:
-    """Minimise J(ψ) from ``policy0``; returns the best finite policy found.
+    """Minimise J(ψ) from ``policy0`` (log length-scales kept in
+    ``controllers.LOG_ELL_RANGE``); returns the best finite policy found.
 
     ``should_stop`` is called before every objective evaluation; an exception it
     raises aborts the search (a node shutting down must not wait for it).
@@ -156,7 +157,9 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
             best["f"], best["x"] = f, np.array(x)
         return f, g
 
-    x0 = controllers.flatten(policy0)
+    bounds = controllers.search_bounds(policy0)
+    x0 = np.clip(controllers.flatten(policy0), [b[0] if b[0] is not None else -np.inf for b in bounds],
+                 [b[1] if b[1] is not None else np.inf for b in bounds])
     f0, _ = fun(x0)
     it = {"k": 0}
 
@@ -165,7 +168,7 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
         if progress is not None and it["k"] % 25 == 0:
             progress(f"policy search iteration {it['k']}: J = {best['f']:.4f}")
 
-    res = minimize(fun, x0, jac=True, method="L-BFGS-B", callback=callback,
+    res = minimize(fun, x0, jac=True, method="L-BFGS-B", callback=callback, bounds=bounds,
                    options={"maxiter": int(max_iter), "maxcor": 20})
     if best["x"] is None:
         raise PolicySearchError("policy search saw no finite expected return (model or policy ill-conditioned)")

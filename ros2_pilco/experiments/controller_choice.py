@@ -117,7 +117,9 @@ def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario
     for c in cases:
         progress(f"{c.name}: best total cost (mean over seeds) RBF {best[c.name]['rbf']:.3f}, "
                  f"GP {best[c.name]['gp']:.3f}")
-    bounds = _bounds(cases, quick, overrides)
+    # the open-loop optima take ~8 s: one cached unit, so a resumed or re-summarised study skips them
+    bounds = cache.get(f"open-loop-optimum/{digest([[c.name for c in cases], quick, overrides])}",
+                       lambda: _bounds(cases, quick, overrides))
     for name, b in bounds.items():
         progress(f"{name}: open-loop optimum from x0 = mu0: {b['cost']:.3f} (cost on positions only: "
                  f"{b['position_cost']:.3f})")

@@ -449,7 +449,7 @@ class LearnerNode(Node):
                 break
         reason = "solved" if self.solved else "out of trials"
         final = sess.policy
-        pick = handover_index([c[0] for c in candidates])
+        pick = handover_index([c[0] for c in candidates], relearning=bool(old_costs))
         if pick is None and candidates and start_policy is not None and old_costs:
             # no new policy beat the old one under the new noise: keep it (the monitor
             # follows this session's model, hence the new sigma_pi)
@@ -459,9 +459,9 @@ class LearnerNode(Node):
                                       f"{np.mean(old_costs):.3f}); operating with the old policy")
         elif pick is not None and candidates[pick][2] is not sess.policy:
             verdict, tid, final = candidates[pick]
+            why = "solved" if verdict.success else "last eligible" if old_costs else "lowest cost"
             self.get_logger().info(f"session {session}: operating with the policy of trial {tid} "
-                                   f"({'solved' if verdict.success else 'lowest cost'}, {verdict.cost:.3f}), "
-                                   "not the last one")
+                                   f"({why}, {verdict.cost:.3f}), not the last one")
         self._save_policy(final, session, "final", sess.dataset.num_trials)
         self._event({"type": "session_end", "session": session, "solved": self.solved, "reason": reason})
         self.get_logger().info(f"session {session} ended ({reason}) after {self.trial} trials, "

@@ -192,6 +192,20 @@ def test_flatten_unflatten():
     np.testing.assert_array_equal(moved.log_sn, gp.log_sn)
 
 
+def test_search_bounds_hold_exactly_the_log_length_scales():
+    rng = np.random.default_rng(9)
+    for params in _all_params(rng).values():
+        bounds = C.search_bounds(params)
+        assert len(bounds) == C.flatten(params).size
+        if not hasattr(params, "log_ell"):  # linear: nothing bounded
+            assert all(b == (None, None) for b in bounds)
+            continue
+        marked = C.unflatten(np.array([0.0 if b == (None, None) else 1.0 for b in bounds]), params)
+        np.testing.assert_array_equal(marked.log_ell, np.ones_like(params.log_ell))
+        assert all(np.all(np.asarray(v) == 0) for k, v in marked._asdict().items() if k not in ("log_ell", "log_sn"))
+        assert {b for b in bounds if b != (None, None)} == {C.LOG_ELL_RANGE}
+
+
 def test_runtime_modules_do_not_import_jax():
     code = (
         "import sys, numpy as np\n"

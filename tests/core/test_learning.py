@@ -41,7 +41,7 @@ def test_learn_rejects_bad_scenario_with_a_clear_error(tmp_path, capsys):
     assert "bad.yaml" in capsys.readouterr().err
 
 
-def test_handover_prefers_the_last_success_then_the_cheapest_eligible_policy():
+def test_handover_prefers_the_last_success_then_the_cheapest_or_in_relearning_the_last_eligible_policy():
     from ros2_pilco.core.pilco import handover_index
 
     assert handover_index([]) is None
@@ -49,8 +49,10 @@ def test_handover_prefers_the_last_success_then_the_cheapest_eligible_policy():
     assert handover_index([(False, 30.0, True), (False, 12.0, True), (False, 20.0, True)]) == 1
     assert handover_index([(True, 9.0, True), (False, 5.0, True), (True, 11.0, True), (False, 4.0, True)]) == 2
     # relearning: only a policy that beat the old one in all its trials may replace it
-    assert handover_index([(False, 30.0, False), (False, 12.0, True), (False, 9.0, False)]) == 1
-    assert handover_index([(False, 30.0, False), (False, 16.0, False)]) is None  # keep the old policy
+    assert handover_index([(False, 30.0, False), (False, 12.0, True), (False, 9.0, False)], relearning=True) == 1
+    assert handover_index([(False, 10.0, True), (False, 14.0, True), (False, 31.0, False)], relearning=True) == 1
+    assert handover_index([(False, 10.0, True), (True, 14.0, True), (False, 9.0, True)], relearning=True) == 1
+    assert handover_index([(False, 30.0, False), (False, 16.0, False)], relearning=True) is None  # keep the old one
 
 
 def test_a_relearned_policy_succeeds_only_at_no_more_than_the_old_policys_cost():

@@ -93,6 +93,12 @@ def test_rollout_costs_are_in_unit_interval_and_policy_search_descends():
                           session.spec, max_iter=15)
     assert np.isfinite(res.predicted_cost)
     assert res.predicted_cost < res.initial_cost - 1e-3
+    # the log length-scales stay in their range; a start outside it is brought back into it
+    lo, hi = controllers.LOG_ELL_RANGE
+    wide = session.policy.params._replace(log_ell=np.full_like(session.policy.params.log_ell, 20.0))
+    out = optimise_policy(wide, post, scn.initial_state.mu0, scn.initial_state.sigma0, session.spec, max_iter=3)
+    for r in (res, out):
+        assert np.all((np.asarray(r.policy.log_ell) >= lo) & (np.asarray(r.policy.log_ell) <= hi))
     # the returned policy really has the reported cost
     again = float(expected_return(res.policy, post, scn.initial_state.mu0, scn.initial_state.sigma0, session.spec))
     assert again == pytest.approx(res.predicted_cost, rel=1e-9)

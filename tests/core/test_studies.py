@@ -111,6 +111,10 @@ def test_controller_choice_records_trials_and_the_best_trial(tmp_path):
         assert r["best_cost"] == pytest.approx(naive, rel=1e-12)
     bound = s["open_loop_optimum"]["second_order-5"]  # the reference for the thesis's 3.43 / 3.28
     assert 0 < bound["position_cost"] < bound["cost"] < min(r["best_cost"] for r in s["runs"])
+    assert cli_main(["experiment", "controller-choice", "--quick", "--out", str(out)]) == 0  # a rerun:
+    again, _ = _load(out, "controller-choice")  # learning runs and open-loop optima all from the cache
+    assert again["cache"]["computed"] == 0 and again["cache"]["reused"] == s["cache"]["computed"] == 3
+    assert again["open_loop_optimum"] == s["open_loop_optimum"] and again["best_costs"] == s["best_costs"]
 
 
 def test_report_shows_every_figure_and_the_thesis_numbers(noise_dir, tmp_path):

@@ -47,9 +47,10 @@ from tests.ros.node_helpers import NS, set_params
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TIMEOUT = float(os.environ.get("ROS2_PILCO_FLAGSHIP_TIMEOUT", 2700))
-# Episodes per policy in the σ = 0.04 comparison: single 4 s trials there cost 10-35 for the
-# same policy (offline, 20-trial means of old vs relearned: 25.3 vs 11-21), so a few are not enough.
-EVAL_EPISODES = 12
+# Episodes per policy in the σ = 0.04 comparison: single 4 s trials there cost 8-38 for the
+# same policy (offline, 20-trial means of old vs relearned: 21.9 vs 13-21), so a few are not
+# enough; 20 give a standard error of about 1.5 per mean (lockstep: about a second each).
+EVAL_EPISODES = 20
 NEW_SIGMA = 0.04
 MAX_TRIALS = 15  # policy trials per session (the bound); online runs needed 2-8, offline 3-4
 RELEARN_TRIALS = 6  # at most this many policy trials in the relearning session, after two warm-start trials
