@@ -262,8 +262,8 @@ def flatten(params: ControllerParams) -> np.ndarray:
 
 #: Policy-search range of the controllers' log length-scales: 0.01 to 100 in the units of each
 #: input feature (Section 4-1 starts them at 1 and 0.7). Unbounded, an RBF-10 cart-pole search
-#: ran them to e^14-e^27 in its first iterations: a controller constant in all but one input,
-#: whose gradient in them vanishes, so it never recovered (38.1-38.9 per trial, hanging down).
+#: (seed 1) had run four of its five to e^14-e^27 by its fifth iteration: a controller constant
+#: in all inputs but one, whose gradient in them vanishes; its 15 trials all cost 37.9-38.9.
 LOG_ELL_RANGE = (float(np.log(1e-2)), float(np.log(1e2)))
 
 
