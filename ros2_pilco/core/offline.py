@@ -76,11 +76,14 @@ class TrialLog:
                "total_cost": cost, "solved": solved, "time": float(traj["times"][0]), "sigma_pi": session.sigma_pi,
                **extra}
         if policy is not None:
-            rec.update(predicted_cost=policy["predicted_cost"], policy_iterations=policy.get("iterations"))
+            rec.update(predicted_cost=policy["predicted_cost"], policy_iterations=policy.get("iterations"),
+                       policy_restarts=policy.get("restarts", 0))
         if model is not None:
             rec.update(gp_points=model["points"])
         self.records.append(rec)
         pred = f"  predicted {rec['predicted_cost']:7.3f}" if "predicted_cost" in rec else ""
+        if rec.get("policy_restarts"):
+            pred += f" (after {rec['policy_restarts']} restart(s))"
         self.progress(f"trial {rec['trial']:2d} [{kind:6s}] data {rec['data_points']:4d}  "
                       f"model {rec['model_seconds']:6.1f} s  policy {rec['policy_seconds']:6.1f} s  "
                       f"cost {cost:7.3f}{pred}  solved {'yes' if solved else 'no'}")

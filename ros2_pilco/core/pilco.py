@@ -227,17 +227,39 @@ class PilcoSession:
 
         if self.model is None:
             raise RuntimeError("train_model() must run before optimise_policy()")
-        scn = self.scenario
+        scn, ls = self.scenario, self.scenario.learning
+
+        def search(params):
+            return optimise_policy(params, self.model, scn.initial_state.mu0, scn.initial_state.sigma0, self.spec,
+                                   max_iter=ls.policy_iters, progress=progress, should_stop=should_stop)
+
         try:
-            res = optimise_policy(self.policy.params, self.model, scn.initial_state.mu0, scn.initial_state.sigma0,
-                                  self.spec, max_iter=scn.learning.policy_iters, progress=progress,
-                                  should_stop=should_stop)
+            res = search(self.policy.params)
         except PolicySearchError as exc:
             log.error("policy search failed, keeping the previous policy: %s", exc)
             return {"seconds": 0.0, "predicted_cost": float("nan"), "ok": False, "message": str(exc)}
+        seconds, restarts = res.seconds, 0
+        # A saturating cost (Eq. (3-68)) is flat where the predicted state stays far from the
+        # target: a controller whose rollout never leaves that region gets no gradient and the
+        # search stops where it started (RBF-10 seed 5: J = 39.35-39.48 of 40 in 12 iterations).
+        # Such a result is worth a new start from a fresh controller, Eq. (4-1).
+        while res.predicted_cost > ls.restart_above * self.spec.horizon and restarts < ls.policy_restarts:
+            restarts += 1
+            try:
+                alt = search(initial_policy(scn, self.rng, self.sigma_pi).params)
+            except PolicySearchError as exc:
+                log.warning("restart of the policy search failed: %s", exc)
+                break
+            seconds += alt.seconds
+            log.info("policy search: best predicted cost %.3f, above %.2f of the maximum %d; restart %d "
+                     "from a fresh controller: %.3f", res.predicted_cost, ls.restart_above, self.spec.horizon,
+                     restarts, alt.predicted_cost)
+            if alt.predicted_cost < res.predicted_cost:
+                res = alt
         self.policy = Policy(res.policy, self.layout, self.policy.u_max, self.policy.sigma_pi)
-        return {"seconds": res.seconds, "predicted_cost": res.predicted_cost, "initial_cost": res.initial_cost,
-                "iterations": res.iterations, "evaluations": res.evaluations, "ok": True, "message": res.message}
+        return {"seconds": seconds, "predicted_cost": res.predicted_cost, "initial_cost": res.initial_cost,
+                "iterations": res.iterations, "evaluations": res.evaluations, "ok": True, "message": res.message,
+                "restarts": restarts}
 
     def model_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """(arrays, meta) of the GP model for persistence and the GPModel message."""

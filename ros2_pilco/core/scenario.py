@@ -208,6 +208,8 @@ class LearningSettings:
     policy_iters: int = 100
     max_pseudo_inputs: int = 300
     pseudo_input_iters: int = 0  # FITC likelihood iterations moving the pseudo-inputs; 0: random subset
+    policy_restarts: int = 1  # fresh controllers (Eq. 4-1) tried when the optimised one predicts ...
+    restart_above: float = 0.95  # ... a mean expected cost per step above this (J > restart_above * H)
 
     def __post_init__(self) -> None:
         for k in ("initial_random_trials", "max_trials", "gp_train_iters", "policy_iters",
@@ -215,6 +217,8 @@ class LearningSettings:
             check(getattr(self, k) >= 1, k, "must be >= 1")
         check(self.gp_restarts >= 0, "gp_restarts", "must be >= 0")
         check(self.pseudo_input_iters >= 0, "pseudo_input_iters", "must be >= 0")
+        check(self.policy_restarts >= 0, "policy_restarts", "must be >= 0")
+        check(0 < self.restart_above <= 1, "restart_above", "must be in (0, 1] (a fraction of the cost's maximum)")
 
 
 @dataclass(frozen=True)

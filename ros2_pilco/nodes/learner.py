@@ -526,7 +526,8 @@ class LearnerNode(Node):
         self.policy_s = float(res["seconds"])
         self._save_policy(sess.policy, session, f"after{n:03d}", n, predicted_cost=res.get("predicted_cost"))
         self.policy = sess.policy
-        self.message = f"predicted cost {res.get('predicted_cost', float('nan')):.3f}"
+        restarted = f" after {res['restarts']} restart(s) from a fresh controller" if res.get("restarts") else ""
+        self.message = f"predicted cost {res.get('predicted_cost', float('nan')):.3f}{restarted}"
 
     # ================================================================ trials
     def _trial(self, session: int, sess: PilcoSession, kind: str, policy: Policy | None,

@@ -65,6 +65,9 @@ learning:                     # Algorithm 3.1
   max_pseudo_inputs: 300      # switch to the sparse GP above this many points (section 3-5-3)
   pseudo_input_iters: 0       # FITC: 0 = pseudo-inputs are a random subset of the data;
                               # > 0 = that many likelihood iterations moving them (slow)
+  policy_restarts: 1          # fresh controllers (Eq. 4-1) tried when the optimised one predicts
+  restart_above: 0.95         # a cost above this fraction of the maximum H: the saturating cost is
+                              # flat far from the target, and a search starting there stays there
 
 success:                      # "solved": over the last second of a trial ...
   window: 1.0                 # s

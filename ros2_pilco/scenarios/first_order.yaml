@@ -53,6 +53,8 @@ learning:
   policy_iters: 30
   max_pseudo_inputs: 300
   pseudo_input_iters: 0
+  policy_restarts: 1
+  restart_above: 0.95
 
 success:                      # x within 0.1 of 1 over the last second
   window: 1.0

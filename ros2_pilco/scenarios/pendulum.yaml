@@ -68,6 +68,8 @@ learning:
   policy_iters: 100
   max_pseudo_inputs: 300
   pseudo_input_iters: 0
+  policy_restarts: 1
+  restart_above: 0.95
 
 success:                      # over the last second: within 0.2 rad of upright (mod 2 pi)
   window: 1.0

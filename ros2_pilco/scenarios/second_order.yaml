@@ -50,6 +50,8 @@ learning:
   policy_iters: 50
   max_pseudo_inputs: 300
   pseudo_input_iters: 0
+  policy_restarts: 1
+  restart_above: 0.95
 
 success:                      # over the last second: x within 0.1 of 1, x_dot within 0.2 of 0
   window: 1.0

@@ -102,3 +102,31 @@ def test_a_relearned_policy_must_pass_its_confirmation_trials():
     assert judge_relearned(run, [], 2) == Verdict(True, 30.0, True) and kinds == ["policy"]
     run, kinds = _scripted([(True, 9.0)])
     assert judge_relearned(run, old, 0) == Verdict(True, 9.0, True) and kinds == ["policy"]
+
+
+def test_a_policy_search_predicting_near_maximal_cost_restarts_from_fresh_controllers(caplog):
+    """learning.restart_above / policy_restarts: the search is run again from fresh controllers
+    (Eq. 4-1) when its result predicts more than restart_above * H, and the best result is kept."""
+    import logging
+    import re
+
+    from ros2_pilco.core.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.pilco import PilcoSession
+    from ros2_pilco.core.scenario import load_scenario
+
+    scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
+                                                        "learning.gp_restarts": 0})
+    session = PilcoSession(scn, rng=np.random.default_rng(0))
+    collect_random(session, SimulatedSystem(scn, np.random.default_rng(1)), 40)
+    session.train_model()
+    start = session.policy
+    plain = session.optimise_policy()
+    assert plain["restarts"] == 0  # 3 iterations already predict far below the maximum
+    assert plain["predicted_cost"] < 0.95 * scn.horizon
+    session.scenario = scn.with_overrides({"learning.restart_above": 1e-9, "learning.policy_restarts": 2})
+    session.policy = start
+    with caplog.at_level(logging.INFO, logger="ros2_pilco.core.pilco"):
+        again = session.optimise_policy()
+    fresh = [float(v) for v in re.findall(r"from a fresh controller: ([-\d.]+)", caplog.text)]
+    assert again["restarts"] == 2 and len(fresh) == 2
+    assert again["predicted_cost"] == pytest.approx(min([plain["predicted_cost"], *fresh]), abs=1e-3)
