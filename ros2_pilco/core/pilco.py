@@ -241,7 +241,7 @@ class PilcoSession:
         seconds, restarts = res.seconds, 0
         # A saturating cost (Eq. (3-68)) is flat where the predicted state stays far from the
         # target: a controller whose rollout never leaves that region gets no gradient and the
-        # search stops where it started (RBF-10 seed 5: J = 39.35-39.48 of 40 in 12 iterations).
+        # search stops where it started (RBF-10 seed 5: J = 39.34-39.48 of 40 in all 15 iterations).
         # Such a result is worth a new start from a fresh controller, Eq. (4-1).
         while res.predicted_cost > ls.restart_above * self.spec.horizon and restarts < ls.policy_restarts:
             restarts += 1
