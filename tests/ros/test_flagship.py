@@ -49,7 +49,7 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability
 TIMEOUT = float(os.environ.get("ROS2_PILCO_FLAGSHIP_TIMEOUT", 2700))
 # Episodes per policy in the σ = 0.04 comparison: single 4 s trials there cost 8-38 for the
 # same policy (offline, 20-trial means of old vs relearned: 21.9 vs 13-21), so a few are not
-# enough; 20 give a standard error of about 1.5 per mean.
+# enough; 20 gave standard errors of 1.3-3.1 per mean (per-episode SD 5.9-13.9, session 5).
 EVAL_EPISODES = 20
 NEW_SIGMA = 0.04
 MAX_TRIALS = 15  # policy trials per session (the bound); online runs needed 2-8, offline 3-4
