@@ -267,14 +267,14 @@ def flatten(params: ControllerParams) -> np.ndarray:
 LOG_ELL_RANGE = (float(np.log(1e-2)), float(np.log(1e2)))
 
 
-def search_bounds(params: ControllerParams) -> list[tuple[float | None, float | None]]:
-    """L-BFGS-B bounds, one per entry of :func:`flatten`: log length-scales within
-    :data:`LOG_ELL_RANGE`, every other entry free."""
+def search_bounds(params: ControllerParams) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) bounds, one per entry of :func:`flatten`: log length-scales within
+    :data:`LOG_ELL_RANGE`, every other entry unbounded (-inf, inf)."""
     validate(params, check_values=False)
-    out: list[tuple[float | None, float | None]] = []
-    for f in _TRAINABLE[type(params)]:
-        out += [LOG_ELL_RANGE if f == "log_ell" else (None, None)] * int(np.size(getattr(params, f)))
-    return out
+    ranges = [LOG_ELL_RANGE if f == "log_ell" else (-np.inf, np.inf) for f in _TRAINABLE[type(params)]]
+    sizes = [int(np.size(getattr(params, f))) for f in _TRAINABLE[type(params)]]
+    lo, hi = (np.repeat([r[k] for r in ranges], sizes).astype(float) for k in (0, 1))
+    return lo, hi
 
 
 def unflatten(vec: Array, like: ControllerParams) -> ControllerParams:

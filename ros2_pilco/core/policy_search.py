@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import minimize
+from scipy.optimize import Bounds, minimize
 
 from ros2_pilco.core import controllers
 from ros2_pilco.core.gp import GPPosterior
@@ -157,9 +157,8 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
             best["f"], best["x"] = f, np.array(x)
         return f, g
 
-    bounds = controllers.search_bounds(policy0)
-    x0 = np.clip(controllers.flatten(policy0), [b[0] if b[0] is not None else -np.inf for b in bounds],
-                 [b[1] if b[1] is not None else np.inf for b in bounds])
+    lo, hi = controllers.search_bounds(policy0)
+    x0 = np.clip(controllers.flatten(policy0), lo, hi)
     f0, _ = fun(x0)
     it = {"k": 0}
 
@@ -168,7 +167,7 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
         if progress is not None and it["k"] % 25 == 0:
             progress(f"policy search iteration {it['k']}: J = {best['f']:.4f}")
 
-    res = minimize(fun, x0, jac=True, method="L-BFGS-B", callback=callback, bounds=bounds,
+    res = minimize(fun, x0, jac=True, method="L-BFGS-B", callback=callback, bounds=Bounds(lo, hi),
                    options={"maxiter": int(max_iter), "maxcor": 20})
     if best["x"] is None:
         raise PolicySearchError("policy search saw no finite expected return (model or policy ill-conditioned)")

@@ -195,15 +195,16 @@ def test_flatten_unflatten():
 def test_search_bounds_hold_exactly_the_log_length_scales():
     rng = np.random.default_rng(9)
     for params in _all_params(rng).values():
-        bounds = C.search_bounds(params)
-        assert len(bounds) == C.flatten(params).size
+        lo, hi = C.search_bounds(params)
+        assert lo.shape == hi.shape == C.flatten(params).shape
+        free = np.isneginf(lo) & np.isposinf(hi)
         if not hasattr(params, "log_ell"):  # linear: nothing bounded
-            assert all(b == (None, None) for b in bounds)
+            assert free.all()
             continue
-        marked = C.unflatten(np.array([0.0 if b == (None, None) else 1.0 for b in bounds]), params)
+        marked = C.unflatten((~free).astype(float), params)
         np.testing.assert_array_equal(marked.log_ell, np.ones_like(params.log_ell))
         assert all(np.all(np.asarray(v) == 0) for k, v in marked._asdict().items() if k not in ("log_ell", "log_sn"))
-        assert {b for b in bounds if b != (None, None)} == {C.LOG_ELL_RANGE}
+        assert set(zip(lo[~free], hi[~free])) == {C.LOG_ELL_RANGE}
 
 
 def test_runtime_modules_do_not_import_jax():
