@@ -188,8 +188,23 @@ class PilcoSession:
     def add_trial(self, observations: np.ndarray, actions: np.ndarray, kind: str = "policy") -> int:
         """Record a trial's measured states [H+1, D] and actions [H, F]; returns its trial id."""
         tid = self.dataset.add_trial(observations, actions)
-        self.trials.append({"trial_id": tid, "kind": kind, "steps": int(np.shape(actions)[0])})
+        self.trials.append({"trial_id": tid, "kind": kind, "steps": int(np.shape(actions)[0]),
+                            "cost": self.trial_cost(observations), "solved": self.is_solved(observations)})
         return tid
+
+    def stalled(self) -> bool:
+        """Whether learning is stuck: the last ``stall_trials`` policy trials solved nothing and
+        none lowered the best earlier policy-trial cost by ``stall_tolerance`` of it.
+
+        A local optimum of the policy search (a swing that never balances, a balance off the
+        centre) keeps giving the same trial cost; continuing from the same controller stays in it.
+        """
+        k, tol = self.scenario.learning.stall_trials, self.scenario.learning.stall_tolerance
+        runs = [t for t in self.trials if t["kind"] == "policy"]
+        if k <= 0 or len(runs) <= k or any(t["solved"] for t in runs):
+            return False
+        best_before = min(t["cost"] for t in runs[:-k])
+        return min(t["cost"] for t in runs[-k:]) > (1.0 - tol) * best_before
 
     def trial_cost(self, states: np.ndarray) -> float:
         """Total cost of a trajectory [T+1, D], summed over t = 1..T (as J in Eq. (3-3))."""
@@ -239,11 +254,11 @@ class PilcoSession:
             log.error("policy search failed, keeping the previous policy: %s", exc)
             return {"seconds": 0.0, "predicted_cost": float("nan"), "ok": False, "message": str(exc)}
         seconds, restarts = res.seconds, 0
-        # A saturating cost (Eq. (3-68)) is flat where the predicted state stays far from the
-        # target: a controller whose rollout never leaves that region gets no gradient and the
-        # search stops where it started (RBF-10 seed 5: J = 39.34-39.48 of 40 in all 15 iterations).
-        # Such a result is worth a new start from a fresh controller, Eq. (4-1).
-        while res.predicted_cost > ls.restart_above * self.spec.horizon and restarts < ls.policy_restarts:
+        stalled = self.stalled()
+        while restarts < ls.policy_restarts:
+            why = self._restart_reason(res.predicted_cost, stalled and restarts == 0)
+            if why is None:
+                break
             restarts += 1
             try:
                 alt = search(initial_policy(scn, self.rng, self.sigma_pi).params)
@@ -251,15 +266,31 @@ class PilcoSession:
                 log.warning("restart of the policy search failed: %s", exc)
                 break
             seconds += alt.seconds
-            log.info("policy search: best predicted cost %.3f, above %.2f of the maximum %d; restart %d "
-                     "from a fresh controller: %.3f", res.predicted_cost, ls.restart_above, self.spec.horizon,
-                     restarts, alt.predicted_cost)
+            log.info("policy search: %s; predicted cost %.3f; restart %d from a fresh controller: %.3f",
+                     why, res.predicted_cost, restarts, alt.predicted_cost)
             if alt.predicted_cost < res.predicted_cost:
                 res = alt
         self.policy = Policy(res.policy, self.layout, self.policy.u_max, self.policy.sigma_pi)
         return {"seconds": seconds, "predicted_cost": res.predicted_cost, "initial_cost": res.initial_cost,
                 "iterations": res.iterations, "evaluations": res.evaluations, "ok": True, "message": res.message,
                 "restarts": restarts}
+
+    def _restart_reason(self, predicted: float, stalled: bool) -> str | None:
+        """Why a policy search result is worth a new start from a fresh controller (Eq. 4-1), or None.
+
+        A saturating cost (Eq. (3-68)) is flat where the predicted state stays far from the
+        target: a controller whose rollout never leaves that region gets no gradient and the
+        search stops where it started (RBF-10 seed 5: J = 39.34-39.48 of 40 in all 15
+        iterations). And a search continued from a controller stuck in a local optimum
+        (``stalled``) stays there (flagship CI run: trial costs 25.6-26.4 in 10 trials).
+        """
+        ls, horizon = self.scenario.learning, self.spec.horizon
+        if predicted > ls.restart_above * horizon:
+            return f"above {ls.restart_above:.2f} of the maximum {horizon}"
+        if stalled:
+            costs = [round(t["cost"], 2) for t in self.trials if t["kind"] == "policy"][-ls.stall_trials:]
+            return f"learning stalled (last policy trial costs {costs})"
+        return None
 
     def model_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """(arrays, meta) of the GP model for persistence and the GPModel message."""

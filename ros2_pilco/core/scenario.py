@@ -210,6 +210,8 @@ class LearningSettings:
     pseudo_input_iters: int = 0  # FITC likelihood iterations moving the pseudo-inputs; 0: random subset
     policy_restarts: int = 1  # fresh controllers (Eq. 4-1) tried when the optimised one predicts ...
     restart_above: float = 0.95  # ... a mean expected cost per step above this (J > restart_above * H)
+    stall_trials: int = 3  # a fresh controller is also tried when this many policy trials in a row, none
+    stall_tolerance: float = 0.05  # solved, failed to lower the best earlier trial cost by this fraction
 
     def __post_init__(self) -> None:
         for k in ("initial_random_trials", "max_trials", "gp_train_iters", "policy_iters",
@@ -219,6 +221,8 @@ class LearningSettings:
         check(self.pseudo_input_iters >= 0, "pseudo_input_iters", "must be >= 0")
         check(self.policy_restarts >= 0, "policy_restarts", "must be >= 0")
         check(0 < self.restart_above <= 1, "restart_above", "must be in (0, 1] (a fraction of the cost's maximum)")
+        check(self.stall_trials >= 0, "stall_trials", "must be >= 0 (0: off)")
+        check(0 <= self.stall_tolerance < 1, "stall_tolerance", "must be in [0, 1) (a fraction of the best cost)")
 
 
 @dataclass(frozen=True)

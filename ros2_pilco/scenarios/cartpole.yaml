@@ -68,6 +68,9 @@ learning:                     # Algorithm 3.1
   policy_restarts: 1          # fresh controllers (Eq. 4-1) tried when the optimised one predicts
   restart_above: 0.95         # a cost above this fraction of the maximum H: the saturating cost is
                               # flat far from the target, and a search starting there stays there
+  stall_trials: 3             # ... and when this many policy trials in a row, none solved, did not
+  stall_tolerance: 0.05       # lower the best earlier one by 5 %: a search continued from a controller
+                              # stuck in a local optimum (swinging without balancing) stays there
 
 success:                      # "solved": over the last second of a trial ...
   window: 1.0                 # s

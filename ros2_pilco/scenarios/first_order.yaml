@@ -55,6 +55,8 @@ learning:
   pseudo_input_iters: 0
   policy_restarts: 1
   restart_above: 0.95
+  stall_trials: 3
+  stall_tolerance: 0.05
 
 success:                      # x within 0.1 of 1 over the last second
   window: 1.0

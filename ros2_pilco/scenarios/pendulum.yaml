@@ -70,6 +70,8 @@ learning:
   pseudo_input_iters: 0
   policy_restarts: 1
   restart_above: 0.95
+  stall_trials: 3
+  stall_tolerance: 0.05
 
 success:                      # over the last second: within 0.2 rad of upright (mod 2 pi)
   window: 1.0

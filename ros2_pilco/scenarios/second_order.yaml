@@ -52,6 +52,8 @@ learning:
   pseudo_input_iters: 0
   policy_restarts: 1
   restart_above: 0.95
+  stall_trials: 3
+  stall_tolerance: 0.05
 
 success:                      # over the last second: x within 0.1 of 1, x_dot within 0.2 of 0
   window: 1.0

@@ -130,3 +130,65 @@ def test_a_policy_search_predicting_near_maximal_cost_restarts_from_fresh_contro
     fresh = [float(v) for v in re.findall(r"from a fresh controller: ([-\d.]+)", caplog.text)]
     assert again["restarts"] == 2 and len(fresh) == 2
     assert again["predicted_cost"] == pytest.approx(min([plain["predicted_cost"], *fresh]), abs=1e-3)
+
+
+def _session_with_trial_costs(scn, costs, solved=()):
+    """A session whose policy trials have these costs (records as add_trial writes them)."""
+    from ros2_pilco.core.pilco import PilcoSession
+
+    session = PilcoSession(scn, rng=np.random.default_rng(0))
+    session.trials = [{"trial_id": 0, "kind": "random", "steps": 40, "cost": 40.0, "solved": False}]
+    session.trials += [{"trial_id": i + 1, "kind": "policy", "steps": 40, "cost": c, "solved": i in solved}
+                       for i, c in enumerate(costs)]
+    return session
+
+
+def test_learning_counts_as_stalled_only_after_stall_trials_without_progress_or_success():
+    """learning.stall_trials (3) / stall_tolerance (0.05), on the flagship CI run's trial costs
+    that stayed at 25.6-26.4 from policy trial 7 on."""
+    from ros2_pilco.core.scenario import load_scenario
+
+    scn = load_scenario("cartpole")
+    stuck = [38.73, 30.39, 28.80, 28.28, 27.52, 26.08, 25.56, 26.14, 25.65, 25.65, 26.10]
+    verdicts = [_session_with_trial_costs(scn, stuck[:n]).stalled() for n in range(1, len(stuck) + 1)]
+    # each trial improved by > 5 % on the best before the last three, until 25.56, 26.14, 25.65
+    # against the best before them, 26.08 (needs < 24.78)
+    assert verdicts == [False] * 8 + [True] * 3
+    assert not _session_with_trial_costs(scn, stuck, solved={2}).stalled()  # something was solved
+    assert not _session_with_trial_costs(scn, stuck[:8] + [20.0, 25.0, 26.0]).stalled()  # 20 is progress
+    off = scn.with_overrides({"learning.stall_trials": 0})
+    assert not _session_with_trial_costs(off, stuck).stalled()
+    # only policy trials count: warm-start and confirmation trials are someone else's policy / repeats
+    s = _session_with_trial_costs(scn, [30.0, 30.0, 30.0, 30.0])
+    assert s.stalled()
+    s.trials[1]["kind"] = "warm_start"
+    assert not s.stalled()
+
+
+def test_a_stalled_session_also_searches_from_a_fresh_controller_and_keeps_the_better(caplog):
+    import logging
+    import re
+
+    from ros2_pilco.core.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.scenario import load_scenario
+
+    scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
+                                                        "learning.gp_restarts": 0})
+    session = _session_with_trial_costs(scn, [30.0, 30.0, 30.0])
+    collect_random(session, SimulatedSystem(scn, np.random.default_rng(1)), 40)
+    session.train_model()
+    start = session.policy
+    plain = session.optimise_policy()
+    assert plain["restarts"] == 0 and not session.stalled()  # three policy trials: none before them to compare
+    session.trials += [{"trial_id": 9, "kind": "policy", "steps": 40, "cost": 29.5, "solved": False}]
+    assert session.stalled()
+    session.policy = start
+    with caplog.at_level(logging.INFO, logger="ros2_pilco.core.pilco"):
+        again = session.optimise_policy()
+    assert "learning stalled (last policy trial costs [30.0, 30.0, 29.5])" in caplog.text, caplog.text
+    fresh = [float(v) for v in re.findall(r"from a fresh controller: ([-\d.]+)", caplog.text)]
+    assert again["restarts"] == 1 and len(fresh) == 1  # once per search, not policy_restarts times over
+    assert again["predicted_cost"] == pytest.approx(min(plain["predicted_cost"], fresh[0]), abs=1e-3)
+    session.scenario = scn.with_overrides({"learning.policy_restarts": 0})  # restarts off: none
+    session.policy = start
+    assert session.optimise_policy()["restarts"] == 0

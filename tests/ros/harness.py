@@ -101,10 +101,17 @@ class NodeProcess:
             try:
                 self.proc.wait(timeout=timeout)
             except subprocess.TimeoutExpired:
+                self.dump_stacks()
                 self.kill()
-                raise AssertionError(f"{self.name} did not exit within {timeout} s of signal {sig}:\n{self.output()[-3000:]}")
+                raise AssertionError(f"{self.name} did not exit within {timeout} s of signal {sig}:\n{self.output()[-8000:]}")
         self._log.close()
         return self.proc.returncode
+
+    def dump_stacks(self, wait: float = 2.0) -> None:
+        """Have a hung node print every thread's stack into its log (runtime.run_node, SIGUSR1)."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGUSR1)
+            time.sleep(wait)
 
     def kill(self) -> None:
         """SIGKILL the process (a crash, as `kill -9`)."""

@@ -3,11 +3,13 @@
 ``talker``: streams sensor_msgs/JointState and serves ros2_pilco_msgs/Retrain.
 ``relay``: counts the stream, calls the talker's service once, and republishes
 what it saw as ros2_pilco_msgs/LearnerStatus for the test to check.
+``stuck``: leaves a non-daemon thread blocked forever, so its shutdown hangs (runtime test).
 """
 
 from __future__ import annotations
 
 import sys
+import threading
 
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -58,9 +60,20 @@ class Relay(Node):
         self.pub.publish(out)
 
 
+def stuck_forever(never: threading.Event) -> None:
+    never.wait()
+
+
+class Stuck(Node):
+    def __init__(self) -> None:
+        super().__init__("smoke_stuck")
+        threading.Thread(target=stuck_forever, args=(threading.Event(),), daemon=False).start()
+        self.get_logger().info("ready")
+
+
 def main() -> int:
     role = sys.argv[1]
-    return run_node({"talker": Talker, "relay": Relay}[role], sys.argv[:1] + sys.argv[2:])
+    return run_node({"talker": Talker, "relay": Relay, "stuck": Stuck}[role], sys.argv[:1] + sys.argv[2:])
 
 
 if __name__ == "__main__":

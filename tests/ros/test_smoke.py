@@ -19,3 +19,26 @@ def test_two_processes_exchange_stream_service_and_own_type(ros):
     assert msgs[-1].phase == "relaying"
     assert relay.stop() == 0, relay.output()
     assert talker.stop() == 0, talker.output()
+
+
+def test_usr1_prints_stacks_and_a_hanging_shutdown_still_ends_cleanly(ros):
+    """`kill -USR1` shows where a node's threads are; Ctrl-C ends the process even when a
+    thread never finishes (runtime.EXIT_GRACE after the node closed), with code 0 and a stack
+    dump saying why it waited, instead of hanging until someone sends SIGKILL."""
+    import signal
+    import time
+
+    from ros2_pilco.nodes.runtime import EXIT_GRACE
+    from tests.ros.harness import wait_until
+
+    stuck = ros.start("stuck", "stuck", python_module="tests.ros.peers")
+    ros.wait_for_node("smoke_stuck")
+    wait_until(lambda: "ready" in stuck.output(), 30, "the stuck node's start-up")
+    stuck.dump_stacks(wait=0.0)
+    wait_until(lambda: "in stuck_forever" in stuck.output(), 10, "a stack dump on SIGUSR1")
+    assert stuck.alive() and "shutdown still not finished" not in stuck.output()
+    start = time.monotonic()
+    assert stuck.stop(signal.SIGINT, timeout=EXIT_GRACE + 30) == 0, stuck.output()
+    assert time.monotonic() - start >= EXIT_GRACE - 1.0  # it did wait for the thread first
+    out = stuck.output()
+    assert "shutdown still not finished" in out and out.count("in stuck_forever") == 2, out[-3000:]
