@@ -11,7 +11,7 @@ test). The tests judge everything themselves from /pilco/ground_truth:
    monitor's retrain off, the test measures the old policy under the new noise (plant
    resets, H steps each); then it switches retrain on: the χ² rule is out of bounds, the
    monitor calls the learner, which runs the variance trial (σ̂ ≈ 0.04), relearns with
-   σ_ε,π = σ̂ from the old policy (two warm-start trials, then policy trials until a new
+   σ_ε,π = σ̂ from the old policy (``WARM_START_TRIALS`` warm-start trials, then policy trials until a new
    policy solves the task at no more than the old policy's mean warm-start cost in its trial
    and in two confirmation trials, at most ``RELEARN_TRIALS`` policy trials), publishes new
    policies and operates again with the one chosen by ``core.pilco.handover_index`` (the old
@@ -52,8 +52,12 @@ TIMEOUT = float(os.environ.get("ROS2_PILCO_FLAGSHIP_TIMEOUT", 2700))
 # enough; 20 gave standard errors of 1.3-3.1 per mean (per-episode SD 5.9-13.9, session 5).
 EVAL_EPISODES = 20
 NEW_SIGMA = 0.04
+# The old policy's warm-start trials are what a relearned one must beat: two of them came out
+# 4-7 below the old policy's 20-episode mean in two of four session-5 runs (14.6 and 14.7 vs
+# 21.1), so no new policy could count as better. Four halve that variance (and add data).
+WARM_START_TRIALS = 4
 MAX_TRIALS = 15  # policy trials per session (the bound); online runs needed 2-8, offline 3-4
-RELEARN_TRIALS = 6  # at most this many policy trials in the relearning session, after two warm-start trials
+RELEARN_TRIALS = 6  # at most this many policy trials in the relearning session, after the warm-start trials
 # (each promising one also gets up to two confirmation trials: a few seconds, no learning)
 
 
@@ -114,7 +118,7 @@ def launch_and_learn(ros, tmp_path):
                        "--data-dir", str(tmp_path / "data"),
                        "--param", "monitor:retrain.enabled=false", "--param", "monitor:retrain.variance_trial=true",
                        "--param", "learner:variance_trial_duration=30.0",
-                       "--param", "monitor:retrain.warm_start_trials=2",
+                       "--param", f"monitor:retrain.warm_start_trials={WARM_START_TRIALS}",
                        "--param", f"learner:max_trials={MAX_TRIALS}")
     for node in ("plant", "controller", "monitor", "learner"):
         ros.wait_for_node(node, timeout=60)

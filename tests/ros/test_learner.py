@@ -67,7 +67,9 @@ def test_recording_survives_kill_9_and_a_torn_line(ros, tmp_path):
     assert after[: len(before)] == before, "old records untouched"
     new = [r["stamp_ns"] for r in after[len(before):]]
     assert len(new) >= 30 and np.all(np.diff(new) == DT_NS) and new[0] > stamps[-1]
-    assert "torn" in learner.output()
+    # the core's warning reaches ROS logging (runtime.forward_core_logging)
+    assert re.search(r"\[WARN\] \[[\d.]+\] \[ros2_pilco\]: \[ros2_pilco\.core\.persistence\] .* torn",
+                     learner.output()), learner.output()[-3000:]
     assert plant.stop() == 0, plant.output()
 
 
@@ -147,6 +149,9 @@ def test_a_variance_trial_at_unchanged_noise_is_a_false_alarm_and_a_real_change_
     status = ros.subscribe(LearnerStatus, f"{NS}/learner/status", conv.STATUS_QOS)
     first = status.wait_for(1, timeout=240, where=lambda m: m.phase == "operating" and m.session == 1)[-1]
     assert first.trial == 2 and abs(first.sigma_pi - 0.01) < 1e-12  # 1 random + 1 policy trial
+    # the core's INFO log of the GP training comes out through the node's logger
+    assert re.search(r"\[INFO\] \[[\d.]+\] \[pilco\.learner\]: \[ros2_pilco\.core\.gp_training\] trained 2 GPs",
+                     learner.output()), learner.output()[-3000:]
 
     models = ros.subscribe(GPModel, f"{NS}/model", conv.LATCHED_QOS)
     # the monitor's chi-square rule fired (its sigma_hat 0.03), but the noise is still sigma = 0.01
