@@ -166,14 +166,32 @@ def init_gp_controller(
 
 
 # ----------------------------------------------------------------- evaluation
+def _gp_controller_gram(params: GPControllerParams) -> Array:
+    """``K_pi + sn_pi^2 I`` per action dim (sf_pi = 1), Eq. (3-49) -> [F, n, n]."""
+    xp = xp_of(*params)
+    X, _, log_ell, log_sn = params
+    K = se_kernel(X, X, log_ell, xp.zeros(np.shape(log_sn)))
+    return K + xp.exp(2.0 * log_sn)[:, None, None] * xp.eye(np.shape(X)[0])
+
+
 def gp_controller_beta(params: GPControllerParams) -> Array:
     """``beta_pi = (K_pi + sn_pi^2 I)^-1 y_pi`` per action dim, Eq. (3-49) -> [F, n]."""
     xp = xp_of(*params)
-    X, y, log_ell, log_sn = params
-    n = np.shape(X)[0]
-    K = se_kernel(X, X, log_ell, xp.zeros(np.shape(log_sn)))  # [F, n, n], sf_pi = 1
-    K = K + xp.exp(2.0 * log_sn)[:, None, None] * xp.eye(n)
-    return xp.linalg.solve(K, xp.swapaxes(y, 0, 1)[:, :, None])[:, :, 0]
+    return xp.linalg.solve(_gp_controller_gram(params), xp.swapaxes(params.targets, 0, 1)[:, :, None])[:, :, 0]
+
+
+def gp_controller_with_noise(params: GPControllerParams, sigma_pi: float) -> GPControllerParams:
+    """The same GP controller with σ_ε,π = ``sigma_pi``: pseudo-targets y' = (K_pi + σ'² I) β_pi.
+
+    Actions and action moments depend on σ_ε,π only through β_pi (Eq. (3-49)), which this
+    keeps; σ_ε,π itself still shapes the policy search from here on and is the χ² test's
+    reference (Eq. (7-4)). Replacing σ_ε,π alone would change the controller.
+    """
+    if not sigma_pi > 0:
+        raise ValueError(f"GP controller sigma_pi must be > 0 (Eq. 3-49), got {sigma_pi}")
+    beta = np.asarray(gp_controller_beta(params))  # [F, n]
+    new = params._replace(log_sn=np.full(np.shape(params.log_sn), np.log(sigma_pi)))
+    return new._replace(targets=np.einsum("fnm,fm->nf", np.asarray(_gp_controller_gram(new)), beta))
 
 
 def as_posterior(params: RBFParams | GPControllerParams) -> GPPosterior:

@@ -43,7 +43,8 @@ CURVE_SIGMA = 0.04  # Fig. 7-7: the noise changes from 0.01² to 0.04²
 WARM_STARTS = (0, 1, 2)  # initialisation trials run with the old controller (Fig. 7-7)
 INIT_TRIALS = 2  # "The first two trials are initialization trials" (Fig. 7-7)
 RELEARN_ITERATIONS = 8
-PROCEDURE = 5  # in every cache key: bump when a change alters the results
+PROCEDURE = 6  # in every cache key: bump when a change alters the results (6: relearning starts
+# from the old controller re-expressed for sigma_hat, pilco.with_sigma_pi)
 QUICK_VARIANCE_TRIAL = 10.0  # s of zero input in quick mode (full: the scenario's 50 s)
 
 

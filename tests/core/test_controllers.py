@@ -216,3 +216,25 @@ def test_runtime_modules_do_not_import_jax():
         "assert 'jax' not in sys.modules, 'jax was imported'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_a_gp_controller_re_expressed_for_a_new_sigma_pi_keeps_its_actions_and_moments():
+    """A-PILCO relearning starts from the old controller with σ_ε,π = σ̂: the same β_pi
+    (Eq. 3-49), hence the same actions and moments, under the new σ_ε,π. Replacing σ_ε,π
+    alone (what the learner did before session 6) gives a different controller."""
+    rng = np.random.default_rng(11)
+    gp = C.init_gp_controller(20, np.zeros(D), np.eye(D), F, rng, ell=np.array([1.0, 0.8, 0.7]), noise_std=0.01)
+    gp = gp._replace(targets=rng.normal(size=gp.targets.shape))  # a trained-looking controller
+    new = C.gp_controller_with_noise(gp, 0.04)
+    np.testing.assert_allclose(new.log_sn, np.log(0.04))
+    np.testing.assert_array_equal(new.inputs, gp.inputs)
+    np.testing.assert_array_equal(new.log_ell, gp.log_ell)
+    x = rng.normal(size=(30, D))
+    np.testing.assert_allclose(C.act(new, x), C.act(gp, x), rtol=1e-8, atol=1e-9)
+    m, s = _gaussian(rng)
+    for a, b in zip(C.moments(new, m, s), C.moments(gp, m, s)):
+        np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-10)
+    only_sn = gp._replace(log_sn=np.full(F, np.log(0.04)))
+    assert np.abs(C.act(only_sn, x) - C.act(gp, x)).max() > 0.1  # the naive swap is another controller
+    with pytest.raises(ValueError, match="sigma_pi"):
+        C.gp_controller_with_noise(gp, 0.0)

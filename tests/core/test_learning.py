@@ -192,3 +192,16 @@ def test_a_stalled_session_also_searches_from_a_fresh_controller_and_keeps_the_b
     session.scenario = scn.with_overrides({"learning.policy_restarts": 0})  # restarts off: none
     session.policy = start
     assert session.optimise_policy()["restarts"] == 0
+
+
+def test_with_sigma_pi_changes_the_gp_controllers_noise_but_not_what_it_does():
+    from ros2_pilco.core.pilco import initial_policy, with_sigma_pi
+    from ros2_pilco.core.scenario import load_scenario
+
+    scn = load_scenario("cartpole")
+    old = initial_policy(scn, np.random.default_rng(3))
+    new = with_sigma_pi(old, 0.041)
+    assert new.sigma_pi == 0.041 and old.sigma_pi == 0.01
+    np.testing.assert_allclose(np.exp(new.params.log_sn), 0.041)
+    x = np.random.default_rng(4).normal(size=(40, 4))
+    np.testing.assert_allclose(new.action(x), old.action(x), atol=1e-8)
