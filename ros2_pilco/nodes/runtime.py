@@ -12,12 +12,14 @@ from typing import Callable, Sequence
 
 import rclpy
 import rclpy.logging
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 # Seconds the process may take to end once the node is closed (entities destroyed, the
 # context shut down, executor threads joined by the interpreter) before it leaves anyway.
 EXIT_GRACE = 10.0
+SPIN_SLICE = 0.1  # s: longest wait of the executor before the stop flag is checked again
 
 
 class NodeLogHandler(logging.Handler):
@@ -54,13 +56,13 @@ def forward_core_logging() -> NodeLogHandler:
     return handler
 
 
-def _force_exit(name: str) -> None:
+def _force_exit(name: str, why: str) -> None:
     """Leave a shutdown that hangs: stack dump on stderr (for a bug report), then exit 0.
 
-    Runs only after the node's ``close()``, so whatever the node must keep is on disk.
+    The timer runs it only after the node's ``close()``, so whatever the node must keep is
+    on disk; a second Ctrl-C runs it at once, as the user asked.
     """
-    sys.stderr.write(f"[WARN] [{name}]: shutdown still not finished {EXIT_GRACE:g} s after the node closed; "
-                     "exiting now. Threads:\n")
+    sys.stderr.write(f"[WARN] [{name}]: {why}; exiting now. Threads:\n")
     faulthandler.dump_traceback(all_threads=True)
     sys.stderr.flush()
     os._exit(0)
@@ -69,42 +71,53 @@ def _force_exit(name: str) -> None:
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *, threads: int = 1) -> int:
     """Create the node, spin until Ctrl-C / SIGTERM, shut down cleanly, return the exit code.
 
-    rclpy's default signal handlers turn SIGINT and SIGTERM into a context
-    shutdown, which ends ``spin``; either way the node is destroyed and 0 is
-    returned so a supervisor sees a clean exit. ``kill -USR1 <pid>`` prints every
-    thread's stack (to see where a node is busy), and a shutdown that has not ended
-    ``EXIT_GRACE`` s after the node closed ends the process anyway (code 0; 1 if it hangs in
-    the interpreter's final teardown), so Ctrl-C always ends the node.
+    SIGINT and SIGTERM are handled here, not by rclpy's handlers: in CI a node's rclpy.spin
+    once stayed in its wait after SIGINT (stack dump: main thread in
+    ``_wait_for_ready_callbacks``) until it was killed. The executor now spins in slices of
+    ``SPIN_SLICE`` s, so the Python handler runs within one slice and ends the loop; the
+    node is closed and destroyed and 0 returned, so a supervisor sees a clean exit. A second
+    signal exits at once (with a stack dump). ``kill -USR1 <pid>`` prints every thread's
+    stack (to see where a node is busy), and a shutdown that has not ended ``EXIT_GRACE`` s
+    after the node closed ends the process anyway (code 0; 1 if it hangs in the
+    interpreter's final teardown), so Ctrl-C always ends the node.
     """
     if hasattr(signal, "SIGUSR1"):
         faulthandler.register(signal.SIGUSR1, all_threads=True)
     node = None
     name = "node"
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        if stop.is_set():
+            _force_exit(name, f"second signal {signum}")
+        stop.set()
+
     try:
-        rclpy.init(args=args)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, on_signal)
         core_log = forward_core_logging()
         node = factory()
         name = node.get_name()
         core_log.logger = node.get_logger()
-        if threads > 1:
-            executor = MultiThreadedExecutor(num_threads=threads)
-            executor.add_node(node)
-            executor.spin()
-        else:
-            rclpy.spin(node)
+        executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_SLICE)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        # A signal can shut the context down while a multi-threaded executor is building
-        # its next wait set; rclpy then raises RCLError instead of ExternalShutdownException.
-        if rclpy.ok():
+        # A shutdown of the context while a multi-threaded executor builds its next wait
+        # set raises RCLError instead of ExternalShutdownException.
+        if rclpy.ok() and not stop.is_set():
             raise
     finally:
         if node is not None:
             close = getattr(node, "close", None)
             if callable(close):
                 close()
-        watchdog = threading.Timer(EXIT_GRACE, _force_exit, args=(name,))
+        watchdog = threading.Timer(EXIT_GRACE, _force_exit, args=(name, f"shutdown still not finished "
+                                                                          f"{EXIT_GRACE:g} s after the node closed"))
         watchdog.daemon = True
         watchdog.start()
         # Past the interpreter's thread joins (DDS participant teardown at finalisation), no
@@ -112,6 +125,5 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *, 
         faulthandler.dump_traceback_later(EXIT_GRACE + 5.0, exit=True)
         if node is not None:
             node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        rclpy.try_shutdown()
     return 0

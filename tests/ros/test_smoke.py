@@ -42,3 +42,21 @@ def test_usr1_prints_stacks_and_a_hanging_shutdown_still_ends_cleanly(ros):
     assert time.monotonic() - start >= EXIT_GRACE - 1.0  # it did wait for the thread first
     out = stuck.output()
     assert "shutdown still not finished" in out and out.count("in stuck_forever") == 2, out[-3000:]
+
+
+def test_a_second_ctrl_c_ends_a_hanging_shutdown_at_once(ros):
+    import signal
+    import time
+
+    from ros2_pilco.nodes.runtime import EXIT_GRACE
+    from tests.ros.harness import wait_until
+
+    stuck = ros.start("stuck", "stuck", python_module="tests.ros.peers")
+    wait_until(lambda: "ready" in stuck.output(), 30, "the stuck node's start-up")
+    stuck.proc.send_signal(signal.SIGINT)
+    time.sleep(1.0)
+    assert stuck.alive()  # waiting for its stuck thread
+    start = time.monotonic()
+    assert stuck.stop(signal.SIGINT, timeout=EXIT_GRACE + 30) == 0, stuck.output()
+    assert time.monotonic() - start < EXIT_GRACE - 2.0, stuck.output()
+    assert "second signal 2; exiting now" in stuck.output() and "in stuck_forever" in stuck.output()
