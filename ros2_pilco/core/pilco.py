@@ -203,11 +203,16 @@ class PilcoSession:
         centre) keeps giving the same trial cost; continuing from the same controller stays in it.
         """
         k, tol = self.scenario.learning.stall_trials, self.scenario.learning.stall_tolerance
-        runs = [t for t in self.trials if t["kind"] == "policy"]
+        runs = self._policy_trials()
         if k <= 0 or len(runs) <= k or any(t["solved"] for t in runs):
             return False
         best_before = min(t["cost"] for t in runs[:-k])
         return min(t["cost"] for t in runs[-k:]) > (1.0 - tol) * best_before
+
+    def _policy_trials(self) -> list[dict[str, Any]]:
+        """Records of the trials run with a policy learned in this session (not warm-start,
+        random or confirmation trials)."""
+        return [t for t in self.trials if t["kind"] == "policy"]
 
     def trial_cost(self, states: np.ndarray) -> float:
         """Total cost of a trajectory [T+1, D], summed over t = 1..T (as J in Eq. (3-3))."""
@@ -291,7 +296,7 @@ class PilcoSession:
         if predicted > ls.restart_above * horizon:
             return f"above {ls.restart_above:.2f} of the maximum {horizon}"
         if stalled:
-            costs = [round(t["cost"], 2) for t in self.trials if t["kind"] == "policy"][-ls.stall_trials:]
+            costs = [round(t["cost"], 2) for t in self._policy_trials()[-ls.stall_trials:]]
             return f"learning stalled (last policy trial costs {costs})"
         return None
 

@@ -107,9 +107,9 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *, 
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        # A shutdown of the context while a multi-threaded executor builds its next wait
-        # set raises RCLError instead of ExternalShutdownException.
-        if rclpy.ok() and not stop.is_set():
+        # An external shutdown of the context while a multi-threaded executor builds its
+        # next wait set raises RCLError instead of ExternalShutdownException.
+        if rclpy.ok():
             raise
     finally:
         if node is not None:
