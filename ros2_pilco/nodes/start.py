@@ -3,7 +3,12 @@
 Importing a node module (rclpy, numpy, scipy; JAX for the learner) takes seconds, more on a
 loaded machine. A SIGINT in that time (a launcher stopping a half-started system) would end
 the process with a KeyboardInterrupt traceback and exit code -2. Here the interrupt ends it
-with code 0 instead; once the module is imported, ``runtime.run_node`` takes over.
+with code 0 instead, until ``runtime.run_node`` installs the node's own handlers.
+
+The interrupt must not be raised as an exception: one that arrives while a C extension
+initialises (rclpy's ``_rclpy_pybind11``) is turned by pybind11 into ``ImportError:
+initialization failed`` (CI, stop 11). Nothing is open yet that needs closing (the node
+does not exist), so the handler ends the process at once.
 
 ``python -m ros2_pilco.nodes.start <node> [--ros-args ...]`` (the launcher), the
 ``ros2-pilco-<node>`` console scripts and the ``ros2 run`` executables all come here.
@@ -12,15 +17,29 @@ with code 0 instead; once the module is imported, ``runtime.run_node`` takes ove
 from __future__ import annotations
 
 import importlib
+import os
 import signal
 import sys
+from types import ModuleType
 from typing import Sequence
 
 NODES = ("plant", "controller", "monitor", "learner")
 
 
 def _interrupted(signum: int, frame: object) -> None:
-    raise SystemExit(0)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(0)
+
+
+def import_interruptibly(module: str) -> ModuleType:
+    """Import ``module`` with SIGINT meaning "exit 0 now"; the handler stays installed after
+    the import, so an interrupt before the node installs its own still exits cleanly."""
+    signal.signal(signal.SIGINT, _interrupted)
+    return importlib.import_module(module)
 
 
 def start(node: str, argv: Sequence[str] | None = None) -> int:
@@ -28,11 +47,7 @@ def start(node: str, argv: Sequence[str] | None = None) -> int:
     if node not in NODES:
         print(f"unknown node {node!r}; choose from {', '.join(NODES)}", file=sys.stderr)
         return 2
-    previous = signal.signal(signal.SIGINT, _interrupted)
-    try:
-        module = importlib.import_module(f"ros2_pilco.nodes.{node}")
-    finally:
-        signal.signal(signal.SIGINT, previous)
+    module = import_interruptibly(f"ros2_pilco.nodes.{node}")
     return int(module.main(list(sys.argv if argv is None else argv)))
 
 

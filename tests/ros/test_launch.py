@@ -136,3 +136,29 @@ def test_ctrl_c_while_a_node_is_still_starting_exits_cleanly(ros):
     bad = subprocess.run([sys.executable, "-m", "ros2_pilco.nodes.start", "planet"], env=ros.env,
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "unknown node 'planet'" in bad.stderr
+
+
+def test_ctrl_c_inside_a_c_extensions_initialisation_still_exits_0(tmp_path):
+    """CI, stop 11: SIGINT 0.2 s into the controller's start landed while rclpy's pybind11
+    module initialised; the exception the handler raised came out as ``ImportError:
+    initialization failed`` and exit code 1. This module does what pybind11 does (any
+    exception raised during its initialisation becomes an ImportError), with the interrupt
+    sent from inside it, so the race happens every time."""
+    import subprocess
+    import sys
+    import textwrap
+
+    (tmp_path / "ext_like.py").write_text(textwrap.dedent("""
+        import os, signal, time
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5)
+        except BaseException as exc:
+            raise ImportError("initialization failed") from exc
+    """))
+    script = ("import sys; sys.path.insert(0, sys.argv[1]); from ros2_pilco.nodes import start; "
+              "start.import_interruptibly('ext_like'); print('import finished'); sys.exit(3)")
+    run = subprocess.run([sys.executable, "-c", script, str(tmp_path)], capture_output=True, text=True,
+                         timeout=60)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "Traceback" not in run.stderr and "import finished" not in run.stdout, run.stdout + run.stderr
