@@ -437,18 +437,56 @@ def list_scenarios() -> list[str]:
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a shipped scenario by bare name (``"cartpole"``) or any YAML file by path."""
+    """Load a shipped scenario by bare name (``"cartpole"``) or any YAML file by path.
+
+    A file may start from another scenario with ``extends: <name or path>`` and give only
+    what differs; its mappings are merged into the base's, section by section (a relative
+    path is taken from the extending file's directory).
+    """
+    source, data = _read_scenario(name_or_path, seen=())
+    return Scenario.from_dict(data, source=source)
+
+
+#: How many ``extends`` a chain of scenario files may have.
+MAX_EXTENDS = 8
+
+
+def _read_scenario(name_or_path: str | Path, *, seen: tuple[str, ...],
+                   relative_to: Path | None = None) -> tuple[str, dict[str, Any]]:
+    """(source name, raw mapping with every ``extends`` resolved) of one scenario file."""
     s = str(name_or_path)
     if isinstance(name_or_path, Path) or not _NAME.match(s):
         path = Path(s)
-        source, text = path.name, path.read_text(encoding="utf-8")
+        if relative_to is not None and not path.is_absolute():
+            path = relative_to / path
+        key, source, base_dir = str(path.resolve()), path.name, path.parent
+        text = path.read_text(encoding="utf-8")
     else:
         res = _scenario_dir() / f"{s}.yaml"
         if not res.is_file():
             raise ValueError(f"unknown scenario {s!r}; shipped: {', '.join(list_scenarios())}")
-        source, text = f"{s}.yaml", res.read_text(encoding="utf-8")
+        key, source, base_dir = f"shipped:{s}", f"{s}.yaml", None
+        text = res.read_text(encoding="utf-8")
+    if key in seen:
+        raise ValueError(f"{source}: 'extends' forms a cycle ({' -> '.join([*seen, key])})")
+    if len(seen) >= MAX_EXTENDS:
+        raise ValueError(f"{source}: more than {MAX_EXTENDS} levels of 'extends'")
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         raise ValueError(f"{source}: not valid YAML ({e})") from None
-    return Scenario.from_dict(data if data is not None else {}, source=source)
+    data = {} if data is None else data
+    if not isinstance(data, dict) or "extends" not in data:
+        return source, data
+    data = dict(data)
+    base = data.pop("extends")
+    if not isinstance(base, str) or not base:
+        raise ValueError(f"{source}: 'extends' must name a scenario or a YAML file, got {base!r}")
+    _, raw = _read_scenario(base, seen=(*seen, key), relative_to=base_dir)
+    if not isinstance(raw, dict):
+        raise ValueError(f"{source}: the scenario it extends ({base!r}) is not a mapping")
+    raw = dict(raw)
+    for own, other in (("horizon", "trial_duration"), ("trial_duration", "horizon")):
+        if own in data:  # the extending file's trial length replaces the base's, however given
+            raw.pop(other, None)
+    return source, _merge(raw, data)

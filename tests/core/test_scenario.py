@@ -13,7 +13,7 @@ import yaml
 
 from ros2_pilco.core.scenario import Scenario, list_scenarios, load_scenario
 
-SHIPPED = ("cartpole", "first_order", "pendulum", "second_order")
+SHIPPED = ("cartpole", "cartpole_rbf", "first_order", "pendulum", "second_order")
 
 
 def _raw(name: str = "cartpole") -> dict:
@@ -27,7 +27,7 @@ def _write(tmp_path: Path, data: dict, name: str = "my.yaml") -> Path:
 
 
 # --- shipped scenarios ---------------------------------------------------------------
-def test_list_scenarios_has_the_four_shipped() -> None:
+def test_list_scenarios_has_the_shipped() -> None:
     assert set(SHIPPED) <= set(list_scenarios())
 
 
@@ -44,7 +44,7 @@ def test_shipped_scenarios_load_and_round_trip(name: str, tmp_path: Path) -> Non
 
 
 def test_shipped_files_are_commented() -> None:
-    for name in SHIPPED:
+    for name in set(SHIPPED) - {"cartpole_rbf"}:  # it says only what differs from cartpole
         text = (Path(__file__).parents[2] / "ros2_pilco" / "scenarios" / f"{name}.yaml").read_text()
         assert sum(line.lstrip().startswith("#") or " # " in line for line in text.splitlines()) >= 10
 
@@ -266,6 +266,47 @@ def test_file_level_errors(tmp_path: Path) -> None:
         load_scenario("nosuch")
     with pytest.raises(FileNotFoundError):
         load_scenario(tmp_path / "missing.yaml")
+
+
+# --- extends -------------------------------------------------------------------------------
+def test_cartpole_rbf_is_cartpole_with_the_classic_controller_and_a_larger_search_budget() -> None:
+    base, rbf = _raw("cartpole"), _raw("cartpole_rbf")
+    assert rbf["controller"] == {**base["controller"], "type": "rbf", "num_basis": 10}
+    assert rbf["learning"] == {**base["learning"], "policy_iters": 600}
+    for key in set(base) - {"name", "description", "controller", "learning"}:
+        assert rbf[key] == base[key], key
+
+
+def test_extends_merges_sections_and_resolves_paths_from_the_extending_file(tmp_path: Path) -> None:
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "base.yaml").write_text("extends: second_order\nname: base\nhorizon: 20\n")
+    child = tmp_path / "child.yaml"
+    child.write_text("extends: sub/base.yaml\nname: child\nlearning: {max_trials: 2}\n")
+    s = load_scenario(child)
+    ref = load_scenario("second_order")
+    assert (s.name, s.source, s.horizon, s.learning.max_trials) == ("child", "child.yaml", 20, 2)
+    assert s.learning.policy_iters == ref.learning.policy_iters and s.plant == ref.plant
+
+
+def test_extends_errors_name_the_problem(tmp_path: Path) -> None:
+    a, b = tmp_path / "a.yaml", tmp_path / "b.yaml"
+    a.write_text("extends: b.yaml\nname: a\n")
+    b.write_text("extends: a.yaml\nname: b\n")
+    with pytest.raises(ValueError, match=r"^a\.yaml: 'extends' forms a cycle"):
+        load_scenario(a)
+    a.write_text("extends: 3\nname: a\n")
+    with pytest.raises(ValueError, match=r"^a\.yaml: 'extends' must name a scenario or a YAML file, got 3"):
+        load_scenario(a)
+    a.write_text("extends: nosuch\nname: a\n")
+    with pytest.raises(ValueError, match=r"unknown scenario 'nosuch'"):
+        load_scenario(a)
+    b.write_text("- 1\n")
+    a.write_text("extends: b.yaml\nname: a\n")
+    with pytest.raises(ValueError, match=r"^a\.yaml: the scenario it extends \('b\.yaml'\) is not a mapping"):
+        load_scenario(a)
+    a.write_text("extends: cartpole\nname: a\ncontroller: {num_basis: 0}\n")
+    with pytest.raises(ValueError, match=r"^a\.yaml: controller\.num_basis"):
+        load_scenario(a)
 
 
 # --- overrides ------------------------------------------------------------------------------
