@@ -15,5 +15,5 @@ controller:
 learning:
   # With the toolbox's 150 iterations the early searches of RBF-10 used all of them and were
   # still descending (predicted costs 36 -> 31 over five trials, seed 2; solved in 1 of 5
-  # seeds within 15 trials). With 600 they reach the swing-up (see README, "Measured").
+  # seeds within 15 trials). With 600, 4 of 5 seeds solved within 15 trials (README, "Measured").
   policy_iters: 600
