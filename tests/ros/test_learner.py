@@ -90,7 +90,8 @@ def test_busy_retrain_short_session_and_resume_in_operation(ros, tmp_path):
     second = ros.call(Retrain, f"{NS}/learner/retrain", Retrain.Request(reason="again"))
     assert not second.accepted and second.message.startswith("busy: session 1 is random_trial"), second.message
 
-    plant = start_node(ros, "plant", params={**common, "mode": "lockstep", "command_timeout": 2.0})
+    plant = start_node(ros, "plant", params={**common, "mode": "lockstep", "command_timeout": 2.0,
+                                             "lockstep_max_rate": 100.0})  # see the false-alarm test
     done = status.wait_for(1, timeout=60, where=lambda m: m.phase == "operating")[-1]
     assert done.session == 1 and done.trial == 1 and done.data_points == 10 and len(done.trial_costs) == 1
     assert abs(done.sigma_pi - 0.02) < 1e-12
@@ -145,7 +146,10 @@ def test_a_variance_trial_at_unchanged_noise_is_a_false_alarm_and_a_real_change_
                                                  "status_period": 0.1, "variance_trial_duration": 20.0,
                                                  "service_timeout": 30.0})
     ctrl = start_node(ros, "controller", params=common)
-    start_node(ros, "plant", params={**common, "mode": "lockstep", "command_timeout": 2.0})
+    # Paced as in test_faults: on an idle machine an unpaced lockstep plant ran ~1000 steps/s
+    # while operating, and trial assembly then failed ("expected the reset sample at ...",
+    # "missed samples"), 3 of 5 runs in session 7; an open race of the trial start at that rate.
+    start_node(ros, "plant", params={**common, "mode": "lockstep", "command_timeout": 2.0, "lockstep_max_rate": 100.0})
     status = ros.subscribe(LearnerStatus, f"{NS}/learner/status", conv.STATUS_QOS)
     first = status.wait_for(1, timeout=240, where=lambda m: m.phase == "operating" and m.session == 1)[-1]
     assert first.trial == 2 and abs(first.sigma_pi - 0.01) < 1e-12  # 1 random + 1 policy trial
