@@ -20,6 +20,10 @@
     real_time_factor: 1.0         # simulated seconds per wall second in realtime mode [0.01, 100]
     lockstep_max_rate: 0.0        # lockstep: at most this many steps per wall s (0.0: unlimited); e.g. 50.0
                                   # keeps the free-running plant from starving the learner between trials
+    lockstep_recorder_topic: learner/recorded  # lockstep flow control: the learner's acknowledgements; the
+                                  # plant never runs further than lockstep_max_lag ahead of them ("": off; read-only)
+    lockstep_max_lag: 50          # samples the lockstep plant may run ahead of the newest recorded one [1, 900]
+    lockstep_recorder_timeout: 5.0  # s to wait for a lagging recorder before stepping anyway (0: wait while it exists)
     command_timeout: 0.5          # s without a command -> zero force (watchdog, logged); 0 disables
     noise.schedule_clock: sim     # noise.schedule times count from plant start (sim) or from the last reset (reset)
     publish_ground_truth: true    # also publish the true state on ground_truth (simulation only)

@@ -47,7 +47,8 @@ from ros2_pilco_msgs.msg import Policy as PolicyMsg
 #: Measured-state and command streams: reliable (lockstep must not lose a command), depth 10.
 SENSOR_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
-#: The learner's recording subscription: deep reader queue so a briefly busy executor drops nothing.
+#: The plant's ``joint_states`` writer and the learner's recording reader: deep queues, so a
+#: briefly busy reader drops nothing and a sample lost in transport can still be resent.
 RECORD_QOS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 #: Policy and model: the last one is kept for late joiners (transient local, depth 1).
@@ -56,6 +57,9 @@ LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=R
 #: Status and diagnostics topics.
 STATUS_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+#: ``learner/recorded``: only the newest acknowledgement matters.
+ACK_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
 
 MODEL_ARRAYS = ("X", "beta", "log_ell", "log_sf", "log_sn")
 
@@ -208,6 +212,25 @@ def sample_index_msg(index: int, episode: int, stamp_ns: int) -> UInt64MultiArra
     msg.layout.dim = [MultiArrayDimension(label="sample,episode,stamp_ns", size=3, stride=3)]
     msg.data = [int(index), int(episode), int(stamp_ns)]
     return msg
+
+
+def recorded_msg(stamp_ns: int, samples: int) -> UInt64MultiArray:
+    """``learner/recorded``: data = [stamp in ns of the newest recorded sample, samples recorded].
+
+    A lockstep plant reads it as flow control: it does not run more than
+    ``lockstep_max_lag`` samples ahead of the newest acknowledged stamp.
+    """
+    msg = UInt64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label="stamp_ns,samples", size=2, stride=2)]
+    msg.data = [int(stamp_ns), int(samples)]
+    return msg
+
+
+def recorded_stamp(msg: UInt64MultiArray) -> int:
+    """The acknowledged stamp of a ``learner/recorded`` message (ConversionError if malformed)."""
+    if len(msg.data) < 1:
+        raise ConversionError("recorded acknowledgement without a stamp")
+    return int(msg.data[0])
 
 
 # ------------------------------------------------------------------------------ commands

@@ -23,7 +23,7 @@ beat it) and the learner keeps recording. A trial = set the controller's ``mode`
 (SetParameters), reset the plant (``plant/reset``), collect H steps from the stream.
 ``~/retrain`` (ros2_pilco_msgs/Retrain) starts a new session; while one runs it answers
 ``accepted=False`` with a busy message. Progress goes to ``~/status`` and one log line per
-trial.
+trial. Each recorded sample is acknowledged on ``~/recorded`` (a lockstep plant's flow control).
 """
 
 from __future__ import annotations
@@ -44,6 +44,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import JointState
+from std_msgs.msg import UInt64MultiArray
 from std_srvs.srv import Trigger
 
 from ros2_pilco.core import residuals
@@ -252,6 +253,7 @@ class LearnerNode(Node):
         self.pub_policy = self.create_publisher(PolicyMsg, "policy", conv.LATCHED_QOS)
         self.pub_model = self.create_publisher(GPModel, "model", conv.LATCHED_QOS)
         self.pub_status = self.create_publisher(LearnerStatus, "~/status", conv.STATUS_QOS)
+        self.pub_recorded = self.create_publisher(UInt64MultiArray, "~/recorded", conv.ACK_QOS)
         self.create_subscription(JointState, "joint_states", self._on_state, conv.RECORD_QOS, callback_group=rec)
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, conv.STATUS_QOS,
                                  callback_group=misc)
@@ -280,6 +282,8 @@ class LearnerNode(Node):
             if len(self.batch) >= self.params.values["journal_batch"]:
                 self._flush()
             self.samples += 1
+            n = self.samples
+        self.pub_recorded.publish(conv.recorded_msg(s.stamp_ns, n))  # flow control of a lockstep plant
         c = self.collector
         if c is not None:
             c.add(s)

@@ -15,6 +15,11 @@ draws x0 ~ N(mu0, Sigma0) (Eq. (3-3)) and starts a new episode; its answer names
 sample (``conversions.reset_message``). In lockstep, a command still in flight for the last
 pre-reset sample is discarded, so each step applies the answer to the sample it starts from
 (a controller slower than ``command_timeout`` can still leave it one sample behind).
+Lockstep flow control: while a recorder (the learner) publishes ``learner/recorded``, the
+plant does not step more than ``lockstep_max_lag`` samples ahead of the newest stamp it
+acknowledged, so a plant stepping as fast as its controller answers never outruns the
+recording (the deep ``joint_states`` writer queue can resend what transport dropped). A
+recorder that stops answering for ``lockstep_recorder_timeout`` s is stepped past (logged).
 
 Measurement noise (chapter 6): ``noise.kind`` and ``noise.std`` can be changed at run time;
 ``noise.schedule`` ("t1:s1,t2:s2") switches sigma at the given times, counted on the
@@ -77,6 +82,12 @@ class PlantNode(Node):
             ParamSpec("real_time_factor", 1.0, "simulated seconds per wall second (realtime mode)", 0.01, 100.0),
             ParamSpec("lockstep_max_rate", 0.0, "lockstep: at most this many steps per wall second, so the "
                       "free-running plant leaves CPU to the learner between trials (0: unlimited)", 0.0, 1e6),
+            ParamSpec("lockstep_recorder_topic", "learner/recorded", "lockstep: acknowledgements of the "
+                      "recorder the plant must not outrun (empty: no flow control)", read_only=True),
+            ParamSpec("lockstep_max_lag", 50, "lockstep: samples the plant may run ahead of the recorder's "
+                      "newest acknowledged sample", 1, 900),
+            ParamSpec("lockstep_recorder_timeout", 5.0, "lockstep: wall seconds to wait for a lagging "
+                      "recorder before stepping anyway (0: wait while it exists)", 0.0, 3600.0),
             ParamSpec("command_timeout", 0.5, "wall seconds without a command before zero force is applied "
                       "(0 disables the watchdog)", 0.0, 3600.0),
             ParamSpec("u_max", float(scn.controller.u_max), "actuator limit: commands are clipped to "
@@ -102,11 +113,17 @@ class PlantNode(Node):
         seeds = np.random.SeedSequence(v["seed"]).spawn(2)
         self.rng_x0, self.rng_noise = (np.random.default_rng(s) for s in seeds)
 
-        self.pub_state = self.create_publisher(JointState, "joint_states", conv.SENSOR_QOS)
+        self.pub_state = self.create_publisher(JointState, "joint_states", conv.RECORD_QOS)
         self.pub_truth = self.create_publisher(JointState, "ground_truth", conv.SENSOR_QOS)
         self.pub_index = self.create_publisher(UInt64MultiArray, "~/sample_index", conv.SENSOR_QOS)
         self.create_subscription(Float64MultiArray, "effort_command", self._on_command, conv.SENSOR_QOS)
         self.create_service(Trigger, "~/reset", self._on_reset)
+        self.recorder = None  # subscription to the recorder's acknowledgements
+        if v["lockstep_recorder_topic"]:
+            self.recorder = self.create_subscription(UInt64MultiArray, v["lockstep_recorder_topic"],
+                                                     self._on_recorded, conv.ACK_QOS)
+        self.recorded_k: int | None = None  # newest sample index the recorder acknowledged
+        self.blocked_since: float | None = None  # wall time a step started waiting for the recorder
 
         f = scn.control_dim
         self.zero = np.zeros(f)
@@ -120,7 +137,8 @@ class PlantNode(Node):
         self.episode = -1
         self.reset_k = 0
         self.x = np.asarray(scn.initial_state.mu0, dtype=float)
-        self.counts = {"samples": 0, "rejected_commands": 0, "clipped_commands": 0, "watchdog_steps": 0}
+        self.counts = {"samples": 0, "rejected_commands": 0, "clipped_commands": 0, "watchdog_steps": 0,
+                       "recorder_waits": 0, "recorder_timeouts": 0}
         self.step_timer = None
         self.pace_timer = None  # lockstep_max_rate: one-shot timer of a deferred step
         self.pending: np.ndarray | None = None
@@ -142,6 +160,7 @@ class PlantNode(Node):
         if any(n.startswith("noise.") for n in changed):
             self.noise, self.schedule = build_noise(v)
         if changed & {"mode", "real_time_factor"}:
+            self.pending = None
             self._configure_clock()
 
     def _configure_clock(self) -> None:
@@ -211,6 +230,9 @@ class PlantNode(Node):
     def _watchdog(self) -> None:  # lockstep mode: step with zero force after the timeout
         if self.params.values["mode"] != "lockstep":
             return
+        if self.pending is not None:  # the command is here; the step waits for pacing or the recorder
+            self._step_if_allowed()
+            return
         timeout = self.params.values["command_timeout"]
         now = time.monotonic()
         if timeout > 0 and now - self.published_wall > timeout:
@@ -244,31 +266,73 @@ class PlantNode(Node):
                 self.get_logger().info("watchdog: commands resumed")
                 self.watchdog_tripped = False
             self.awaiting = False
-            rate = self.params.values["lockstep_max_rate"]
-            wait = self.published_wall + 1.0 / rate - time.monotonic() if rate > 0 else 0.0
-            if wait > 0:  # too early: step when the pacing period is over
-                self.pending = u
-                if self.pace_timer is None:
-                    self.pace_timer = self.create_timer(wait, self._paced_step)
-                return
-            self._advance(u)
+            self.pending = u
+            self._step_if_allowed()
         else:
             self.hold = u
+
+    def _step_if_allowed(self) -> None:
+        """Lockstep: take the pending step unless pacing or the recorder holds it back."""
+        if self.pending is None or self.pace_timer is not None:
+            return
+        rate = self.params.values["lockstep_max_rate"]
+        wait = self.published_wall + 1.0 / rate - time.monotonic() if rate > 0 else 0.0
+        if wait > 0:  # too early: step when the pacing period is over
+            self.pace_timer = self.create_timer(wait, self._paced_step)
+            return
+        if self._recorder_behind():
+            return  # stepped by _on_recorded, or by _watchdog on a timeout
+        u, self.pending = self.pending, None
+        self._advance(u)
+
+    def _recorder_behind(self) -> bool:
+        """True while a live recorder has not acknowledged the samples up to k - max_lag."""
+        v = self.params.values
+        if self.recorder is None or self.recorded_k is None or self.k - self.recorded_k <= v["lockstep_max_lag"]:
+            self.blocked_since = None
+            return False
+        now = time.monotonic()
+        if self.blocked_since is None:
+            if self.recorder.get_publisher_count() == 0:  # the recorder has gone
+                self.recorded_k = None
+                return False
+            self.blocked_since = now
+            self.counts["recorder_waits"] += 1
+            return True
+        timeout = v["lockstep_recorder_timeout"]
+        if self.recorder.get_publisher_count() == 0 or (timeout > 0 and now - self.blocked_since > timeout):
+            if self.recorder.get_publisher_count() > 0:
+                self.counts["recorder_timeouts"] += 1
+                self.get_logger().warning(
+                    f"recorder {self.recorder.topic_name} {self.k - self.recorded_k} samples behind for "
+                    f"{timeout:g} s: stepping anyway", throttle_duration_sec=10.0)
+            self.blocked_since = None
+            return False
+        return True
+
+    def _on_recorded(self, msg: UInt64MultiArray) -> None:
+        try:
+            k = conv.recorded_stamp(msg) // self.dt_ns
+        except conv.ConversionError as e:
+            self.get_logger().warning(f"ignored a recorder acknowledgement: {e}", throttle_duration_sec=10.0)
+            return
+        self.recorded_k = k  # the newest answer (a restarted plant's stamps start again at 0)
+        if self.pending is not None and self.params.values["mode"] == "lockstep":
+            self._step_if_allowed()
 
     def _paced_step(self) -> None:
         if self.pace_timer is not None:
             self.destroy_timer(self.pace_timer)
             self.pace_timer = None
-        u, self.pending = self.pending, None
-        if u is not None:
-            self._advance(u)
+        self._step_if_allowed()
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         timeout = self.params.values["command_timeout"]
         answering = timeout <= 0 or time.monotonic() - self.last_cmd_wall < timeout
         if self.params.values["mode"] == "lockstep" and self.awaiting and answering:
             self.stale = 1  # the answer to the last pre-reset sample is still in flight
-        self.pending = None  # a deferred (paced) step belongs to the old episode
+        self.pending = None  # a deferred (paced or held) step belongs to the old episode
+        self.blocked_since = None
         x0 = self._start_episode()
         if self.step_timer is not None:
             self.step_timer.reset()  # a full period before the first step of the new episode

@@ -90,8 +90,7 @@ def test_busy_retrain_short_session_and_resume_in_operation(ros, tmp_path):
     second = ros.call(Retrain, f"{NS}/learner/retrain", Retrain.Request(reason="again"))
     assert not second.accepted and second.message.startswith("busy: session 1 is random_trial"), second.message
 
-    plant = start_node(ros, "plant", params={**common, "mode": "lockstep", "command_timeout": 2.0,
-                                             "lockstep_max_rate": 100.0})  # see the false-alarm test
+    plant = start_node(ros, "plant", params={**common, "mode": "lockstep", "command_timeout": 2.0})
     done = status.wait_for(1, timeout=60, where=lambda m: m.phase == "operating")[-1]
     assert done.session == 1 and done.trial == 1 and done.data_points == 10 and len(done.trial_costs) == 1
     assert abs(done.sigma_pi - 0.02) < 1e-12
@@ -146,10 +145,8 @@ def test_a_variance_trial_at_unchanged_noise_is_a_false_alarm_and_a_real_change_
                                                  "status_period": 0.1, "variance_trial_duration": 20.0,
                                                  "service_timeout": 30.0})
     ctrl = start_node(ros, "controller", params=common)
-    # Paced as in test_faults: on an idle machine an unpaced lockstep plant ran ~1000 steps/s
-    # while operating, and trial assembly then failed ("expected the reset sample at ...",
-    # "missed samples"), 3 of 5 runs in session 7; an open race of the trial start at that rate.
-    start_node(ros, "plant", params={**common, "mode": "lockstep", "command_timeout": 2.0, "lockstep_max_rate": 100.0})
+    # unpaced lockstep: the plant's flow control keeps it from outrunning the recording
+    start_node(ros, "plant", params={**common, "mode": "lockstep", "command_timeout": 2.0})
     status = ros.subscribe(LearnerStatus, f"{NS}/learner/status", conv.STATUS_QOS)
     first = status.wait_for(1, timeout=240, where=lambda m: m.phase == "operating" and m.session == 1)[-1]
     assert first.trial == 2 and abs(first.sigma_pi - 0.01) < 1e-12  # 1 random + 1 policy trial
@@ -178,3 +175,29 @@ def test_a_variance_trial_at_unchanged_noise_is_a_false_alarm_and_a_real_change_
     third = status.wait_for(1, timeout=240, where=lambda m: m.phase == "operating" and m.session == 3)[-1]
     assert abs(third.sigma_pi - 0.04) < 0.15 * 0.04, third.sigma_pi
     assert learner.stop() == 0 and ctrl.stop() == 0
+
+
+def test_an_unpaced_lockstep_plant_never_outruns_the_recording(ros, tmp_path):
+    """Lockstep with no rate limit: the plant steps only as fast as the learner records
+    (``learner/recorded`` acknowledgements), so the journal has no gap while the learner
+    trains, runs its trials and then keeps recording in operation."""
+    from tests.ros.node_helpers import second_order_scenario
+
+    scn = second_order_scenario(tmp_path, **{"learning.policy_iters": 20, "learning.gp_restarts": 0})
+    data = tmp_path / "data"
+    common = {"scenario": str(scn)}
+    learner = start_node(ros, "learner", params={**common, "data_dir": str(data), "max_trials": 2,
+                                                 "status_period": 0.1})
+    ctrl = start_node(ros, "controller", params=common)
+    plant = start_node(ros, "plant", params={**common, "mode": "lockstep", "command_timeout": 2.0})
+    status = ros.subscribe(LearnerStatus, f"{NS}/learner/status", conv.STATUS_QOS)
+    done = status.wait_for(1, timeout=240, where=lambda m: m.phase == "operating" and m.session == 1)[-1]
+    assert done.trial >= 2, done  # the random trial and at least one policy trial were recorded
+    status.wait_for(1, timeout=60, where=lambda m: _recorded(m) >= _recorded(done) + 2000)
+    assert learner.stop() == 0, learner.output()
+    stamps = np.array([r["stamp_ns"] for r in _journal_samples(data / "journal.jsonl")])
+    gaps = np.flatnonzero(np.diff(stamps) != DT_NS)
+    assert gaps.size == 0, f"{gaps.size} gaps in {stamps.size} samples, first at {stamps[gaps[:5]]}"
+    assert "failed:" not in learner.output(), learner.output()[-3000:]
+    for p in (plant, ctrl):
+        assert p.stop() == 0, p.output()

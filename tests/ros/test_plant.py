@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 from sensor_msgs.msg import JointState
@@ -119,6 +120,58 @@ def test_lockstep_follows_commands_and_integrates_the_dynamics(ros):
     truth.wait_for(n + 30, timeout=30)
     paced = 20 / (truth.stamps[n + 29] - truth.stamps[n + 9])
     assert 12 < paced < 21, f"paced lockstep runs at {paced:.1f} samples/s, want at most 20"
+    assert plant.stop() == 0, plant.output()
+
+
+def test_lockstep_does_not_outrun_a_lagging_recorder(ros):
+    """Flow control: at most lockstep_max_lag samples past the recorder's acknowledgement; a
+    silent recorder is stepped past after lockstep_recorder_timeout; a gone one not waited for."""
+    lag = 20
+    plant = start_node(ros, "plant", params={"mode": "lockstep", "command_timeout": 5.0, "lockstep_max_lag": lag,
+                                             "lockstep_recorder_timeout": 2.0})
+    truth = ros.subscribe(JointState, f"{NS}/ground_truth", conv.SENSOR_QOS)
+    cmd = ros.node.create_publisher(Float64MultiArray, f"{NS}/effort_command", conv.SENSOR_QOS)
+    ack = ros.node.create_publisher(UInt64MultiArray, f"{NS}/learner/recorded", conv.ACK_QOS)
+    ros.node.create_subscription(JointState, f"{NS}/joint_states",
+                                 lambda m: cmd.publish(conv.command_msg(np.array([1.0]))), conv.SENSOR_QOS)
+    ros.wait_for_node("plant")
+    wait_until(lambda: ros.node.count_subscribers(f"{NS}/effort_command") >= 1
+               and ros.node.count_subscribers(f"{NS}/learner/recorded") >= 1, 20, "plant subscriptions")
+
+    def index() -> int:
+        return conv.ns_from_stamp(truth.last().header.stamp) // DT_NS
+
+    def settled(seconds: float = 1.0) -> int:  # the index once no sample came for `seconds`
+        last, since = -1, None
+        while True:
+            truth.wait_for(1, timeout=30)
+            k = index()
+            if k != last:
+                last, since = k, time.monotonic()
+            elif time.monotonic() - since > seconds:
+                return k
+            time.sleep(0.05)
+
+    truth.wait_for(5, timeout=30)
+    k0 = index()  # the free-running plant may be a few samples further when the first ack arrives
+    ack.publish(conv.recorded_msg(k0 * DT_NS, 1))
+    held = settled(0.8)
+    assert held >= k0 + lag + 1, (k0, held)
+    for _ in range(2):  # held: acknowledging its newest sample lets it run exactly lag + 1 further
+        ack.publish(conv.recorded_msg(held * DT_NS, 1))
+        k0, held = held, settled(0.8)
+        assert held == k0 + lag + 1, (k0, held)
+    # a recorder that stays silent is stepped past, one step per timeout
+    t0 = time.monotonic()
+    truth.wait_for(1, timeout=10, where=lambda m: conv.ns_from_stamp(m.header.stamp) // DT_NS == held + 1)
+    assert time.monotonic() - t0 < 4.0  # blocked ~0.8 s before t0, released at 2 s
+    wait_until(lambda: "samples behind for 2 s: stepping anyway" in plant.output(), 10, "timeout warning")
+    # the recorder goes away: free running again
+    ros.node.destroy_publisher(ack)
+    n = len(truth)
+    truth.wait_for(n + 100, timeout=30)
+    rate = 90 / (truth.stamps[n + 99] - truth.stamps[n + 9])
+    assert rate > 30, f"lockstep without a recorder runs at {rate:.0f} samples/s"
     assert plant.stop() == 0, plant.output()
 
 
