@@ -66,7 +66,7 @@
     #   retrain.enabled: false    # call retrain when the rule fires (scenario apilco.enabled)
     #   retrain.settle_samples: 30   # samples the rule must keep holding before the call, so sigma_hat
                                      # measures the new noise only (scenario apilco.window)
-    #   retrain.warm_start_trials: 1 # initial trials with the current policy (scenario apilco.warm_start_trials)
+    #   retrain.warm_start_trials: 2 # initial trials with the current policy (scenario apilco.warm_start_trials)
 
 /**/learner:
   ros__parameters:

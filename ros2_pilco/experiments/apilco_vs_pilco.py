@@ -141,7 +141,8 @@ def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario
                                                                             EVAL_SEED + seed)))
             rows.append(("fig7-6", "pilco", sigma, seed, pilco[-1]["mean"], ""))
             if sigma in apilco_sigmas:
-                apilco.append(cache.get(f"apilco/{key}/it{iterations}/vt{duration:g}", lambda: apilco_point(
+                relearn = f"it{iterations}/vt{duration:g}/w{scn.apilco.warm_start_trials}/c{scn.apilco.confirm_trials}"
+                apilco.append(cache.get(f"apilco/{key}/{relearn}", lambda: apilco_point(
                     base, scn, sigma, seed, trials=trials, iterations=iterations, duration=duration,
                     progress=progress)))
                 rows.append(("fig7-6", "apilco", sigma, seed, apilco[-1]["mean"],

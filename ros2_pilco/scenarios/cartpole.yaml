@@ -88,9 +88,10 @@ apilco:                       # chapter 7
                               # or any, or k_of_n with k: 2
   consecutive: 1              # ... on this many samples in a row (M > 1 limits false triggers)
   variance_trial_duration: 50.0  # s of zero input to re-estimate the variance (section 7-1)
-  warm_start_trials: 1        # initial trials run with the old controller (section 7-3); two give
-                              # more varied data, steadier relearning (Fig. 7-7) and a better
-                              # measure of the old policy under the new noise (relearn_success)
+  warm_start_trials: 2        # initial trials run with the old controller (section 7-3): more varied
+                              # data, steadier relearning (Fig. 7-7), and the old policy measured
+                              # twice under the new noise for relearn_success (one lucky trial,
+                              # 7.2 against its mean of 15.8, once kept the old policy: docs/results.md)
   confirm_trials: 2           # a relearned policy that beats the old one repeats its trial up to
                               # this many times, and must keep beating it, before it counts
   false_alarm_tolerance: 0.2  # a variance trial finding sigma within 20 % of the policy's sigma_pi

@@ -12,6 +12,7 @@ import threading
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 
+from ros2_pilco.core.scenario import load_scenario
 from ros2_pilco.core.tracker import chi2_bounds
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco_msgs.msg import GPModel, TrackerStatus
@@ -71,7 +72,7 @@ def test_chi2_tracks_known_noise_and_a_sigma_step_triggers_retrain(ros, tmp_path
     assert req.reason.startswith("A-PILCO: chi2 above")
     # one 30-sample window (2 states, lag-1 correlated residuals): sd of sigma_hat ~ 12 %
     assert abs(req.sigma_pi / (4 * SIGMA) - 1) < 0.45, req.sigma_pi
-    assert req.warm_start_trials == 1 and not req.variance_trial
+    assert req.warm_start_trials == load_scenario(scn).apilco.warm_start_trials == 2 and not req.variance_trial
     trig = status.wait_for(1, where=lambda m: m.triggered)[0]
     assert trig.chi2[0] > hi and trig.chi2[1] > hi and all(trig.decision_states)
     wait_until(lambda: "retrain answer: accepted=True session=2" in monitor.output(), 10, "answer logged")
