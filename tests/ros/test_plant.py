@@ -153,6 +153,9 @@ def test_lockstep_does_not_outrun_a_lagging_recorder(ros):
             time.sleep(0.05)
 
     truth.wait_for(5, timeout=30)
+    ack.publish(UInt64MultiArray())  # malformed: logged and ignored, the plant keeps running
+    wait_until(lambda: "ignored a recorder acknowledgement: recorded acknowledgement without a stamp"
+               in plant.output(), 10, "rejection log")
     k0 = index()  # the free-running plant may be a few samples further when the first ack arrives
     ack.publish(conv.recorded_msg(k0 * DT_NS, 1))
     held = settled(0.8)
