@@ -206,12 +206,17 @@ def sample_from_joint_state(jm: JointMap, msg: JointState) -> Sample:
     return Sample(ns_from_stamp(msg.header.stamp), x, u)
 
 
+def _uint64_msg(label: str, values: Sequence[int]) -> UInt64MultiArray:
+    """A 1-D UInt64MultiArray whose one dimension is labelled with the comma-joined field names."""
+    msg = UInt64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=label, size=len(values), stride=len(values))]
+    msg.data = [int(v) for v in values]
+    return msg
+
+
 def sample_index_msg(index: int, episode: int, stamp_ns: int) -> UInt64MultiArray:
     """``plant/sample_index``: data = [sample index k, episode, stamp in ns] of sample k."""
-    msg = UInt64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label="sample,episode,stamp_ns", size=3, stride=3)]
-    msg.data = [int(index), int(episode), int(stamp_ns)]
-    return msg
+    return _uint64_msg("sample,episode,stamp_ns", (index, episode, stamp_ns))
 
 
 def recorded_msg(stamp_ns: int, samples: int) -> UInt64MultiArray:
@@ -220,10 +225,7 @@ def recorded_msg(stamp_ns: int, samples: int) -> UInt64MultiArray:
     A lockstep plant reads it as flow control: it does not run more than
     ``lockstep_max_lag`` samples ahead of the newest acknowledged stamp.
     """
-    msg = UInt64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label="stamp_ns,samples", size=2, stride=2)]
-    msg.data = [int(stamp_ns), int(samples)]
-    return msg
+    return _uint64_msg("stamp_ns,samples", (stamp_ns, samples))
 
 
 def recorded_stamp(msg: UInt64MultiArray) -> int:

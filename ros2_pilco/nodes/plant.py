@@ -291,21 +291,20 @@ class PlantNode(Node):
         if self.recorder is None or self.recorded_k is None or self.k - self.recorded_k <= v["lockstep_max_lag"]:
             self.blocked_since = None
             return False
+        if self.recorder.get_publisher_count() == 0:  # the recorder has gone: no flow control until one acks
+            self.recorded_k = self.blocked_since = None
+            return False
         now = time.monotonic()
         if self.blocked_since is None:
-            if self.recorder.get_publisher_count() == 0:  # the recorder has gone
-                self.recorded_k = None
-                return False
             self.blocked_since = now
             self.counts["recorder_waits"] += 1
             return True
         timeout = v["lockstep_recorder_timeout"]
-        if self.recorder.get_publisher_count() == 0 or (timeout > 0 and now - self.blocked_since > timeout):
-            if self.recorder.get_publisher_count() > 0:
-                self.counts["recorder_timeouts"] += 1
-                self.get_logger().warning(
-                    f"recorder {self.recorder.topic_name} {self.k - self.recorded_k} samples behind for "
-                    f"{timeout:g} s: stepping anyway", throttle_duration_sec=10.0)
+        if timeout > 0 and now - self.blocked_since > timeout:
+            self.counts["recorder_timeouts"] += 1
+            self.get_logger().warning(
+                f"recorder {self.recorder.topic_name} {self.k - self.recorded_k} samples behind for "
+                f"{timeout:g} s: stepping anyway", throttle_duration_sec=10.0)
             self.blocked_since = None
             return False
         return True
