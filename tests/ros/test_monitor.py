@@ -64,16 +64,21 @@ def test_chi2_tracks_known_noise_and_a_sigma_step_triggers_retrain(ros, tmp_path
     assert np.median(times) < 20.0
     print(f"monitor update time: median {np.median(times):.3f} ms, p99 {np.percentile(times, 99):.3f} ms")
 
-    # phase 2: the noise quadruples -> all decision states above the upper bound -> retrain call
-    assert set_params(ros, "monitor", **{"retrain.enabled": True})[0].successful
+    # phase 2: the noise quadruples -> all decision states above the upper bound -> retrain call.
+    # The rule also fires when every decision state is below the lower bound, which at constant
+    # noise happens by chance (rarely: once in a 1,500-sample phase 1 in CI); so the noise steps
+    # first and retrain is enabled only once the windows hold the new noise.
+    n_step = len(status)
     assert set_params(ros, "plant", noise__std=4 * SIGMA)[0].successful
+    status.wait_for(n_step + 2 * N, timeout=30)
+    assert set_params(ros, "monitor", **{"retrain.enabled": True})[0].successful
     wait_until(lambda: len(calls) >= 1, 30, "retrain call")
     req = calls[0]
     assert req.reason.startswith("A-PILCO: chi2 above")
     # one 30-sample window (2 states, lag-1 correlated residuals): sd of sigma_hat ~ 12 %
     assert abs(req.sigma_pi / (4 * SIGMA) - 1) < 0.45, req.sigma_pi
     assert req.warm_start_trials == load_scenario(scn).apilco.warm_start_trials == 2 and not req.variance_trial
-    trig = status.wait_for(1, where=lambda m: m.triggered)[0]
+    trig = [m for m in status.snapshot()[n_step:] if m.triggered][0]  # the first trigger after the step
     assert trig.chi2[0] > hi and trig.chi2[1] > hi and all(trig.decision_states)
     wait_until(lambda: "retrain answer: accepted=True session=2" in monitor.output(), 10, "answer logged")
     # cooldown: the rule keeps firing but no second call; the tracked sigma follows the new noise
