@@ -90,3 +90,5 @@
     #   confirm_trials: 2         # relearning: repetitions a new policy must pass, each solved and the
                                   # mean cost <= the old policy's warm-start trials (scenario apilco.confirm_trials)
     #   variance_trial_duration: 50.0  # s of zero input in a variance trial (scenario apilco.variance_trial_duration)
+    #   policy_search_seconds: 0.0  # wall-time budget per policy search, best policy so far kept; 0.0: none
+                                    # (scenario learning.policy_search_seconds)

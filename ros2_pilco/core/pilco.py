@@ -244,17 +244,22 @@ class PilcoSession:
                 "nlml": [float(v) for v in np.atleast_1d(info.get("nlml", []))],
                 "noise_std": [float(v) for v in np.exp(np.asarray(hyp.log_sn))]}
 
-    def optimise_policy(self, progress=None, should_stop=None) -> dict[str, Any]:
-        """Step 3: minimise the predicted expected return; keep the old policy on failure."""
+    def optimise_policy(self, progress=None, should_stop=None, max_seconds: float | None = None) -> dict[str, Any]:
+        """Step 3: minimise the predicted expected return; keep the old policy on failure.
+
+        ``max_seconds``: wall-time budget of each search (None: ``learning.policy_search_seconds``).
+        """
         from ros2_pilco.core.policy_search import PolicySearchError, optimise_policy
 
         if self.model is None:
             raise RuntimeError("train_model() must run before optimise_policy()")
         scn, ls = self.scenario, self.scenario.learning
+        budget = float(ls.policy_search_seconds if max_seconds is None else max_seconds)
 
         def search(params):
             return optimise_policy(params, self.model, scn.initial_state.mu0, scn.initial_state.sigma0, self.spec,
-                                   max_iter=ls.policy_iters, progress=progress, should_stop=should_stop)
+                                   max_iter=ls.policy_iters, max_seconds=budget, progress=progress,
+                                   should_stop=should_stop)
 
         try:
             res = search(self.policy.params)

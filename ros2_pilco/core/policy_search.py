@@ -30,6 +30,10 @@ class PolicySearchError(RuntimeError):
     """The policy search produced no finite objective value."""
 
 
+class _BudgetSpent(Exception):
+    """Raised inside the objective when the search's wall-time budget is used up."""
+
+
 @dataclass(frozen=True)
 class PolicySearchResult:
     policy: controllers.ControllerParams
@@ -122,12 +126,16 @@ def release_compiled_if_crowded(fraction: float = 0.6) -> bool:
 
 
 def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m0: np.ndarray,
-                    s0: np.ndarray, spec: RolloutSpec, *, max_iter: int = 150,
+                    s0: np.ndarray, spec: RolloutSpec, *, max_iter: int = 150, max_seconds: float = 0.0,
                     progress: Callable[[str], None] | None = None,
                     should_stop: Callable[[], None] | None = None) -> PolicySearchResult:
     """Minimise J(ψ) from ``policy0`` (log length-scales kept in
     ``controllers.LOG_ELL_RANGE``); returns the best finite policy found.
 
+    ``max_seconds`` > 0 ends the search at the first objective evaluation after that many
+    wall seconds (counted from the start, compilation included), keeping the best policy so
+    far: an online learner's plant waits for the search, and its last iterations gain little
+    (cart-pole relearning, n = 300: J 30.67 -> 11.47 in 5 iterations, 11.38 after 100, 123 s).
     ``should_stop`` is called before every objective evaluation; an exception it
     raises aborts the search (a node shutting down must not wait for it).
     """
@@ -148,6 +156,8 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
     def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
         if should_stop is not None:
             should_stop()
+        if max_seconds > 0 and best["x"] is not None and time.perf_counter() - start > max_seconds:
+            raise _BudgetSpent
         count["n"] += 1
         f, g = fg(jnp.asarray(x), jlike, jmodel, jm0, js0)
         f, g = float(f), np.asarray(g, dtype=float)
@@ -167,11 +177,15 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
         if progress is not None and it["k"] % 25 == 0:
             progress(f"policy search iteration {it['k']}: J = {best['f']:.4f}")
 
-    res = minimize(fun, x0, jac=True, method="L-BFGS-B", callback=callback, bounds=Bounds(lo, hi),
-                   options={"maxiter": int(max_iter), "maxcor": 20})
+    try:
+        res = minimize(fun, x0, jac=True, method="L-BFGS-B", callback=callback, bounds=Bounds(lo, hi),
+                       options={"maxiter": int(max_iter), "maxcor": 20})
+        iterations, message = int(res.nit), str(res.message)
+    except _BudgetSpent:
+        iterations, message = it["k"], f"wall-time budget of {max_seconds:g} s spent"
     if best["x"] is None:
         raise PolicySearchError("policy search saw no finite expected return (model or policy ill-conditioned)")
     policy = controllers.unflatten(best["x"], policy0)
     return PolicySearchResult(policy=policy, predicted_cost=best["f"], initial_cost=f0,
-                              iterations=int(res.nit), evaluations=count["n"],
-                              seconds=time.perf_counter() - start, message=str(res.message))
+                              iterations=iterations, evaluations=count["n"],
+                              seconds=time.perf_counter() - start, message=message)

@@ -206,6 +206,7 @@ class LearningSettings:
     gp_train_iters: int = 300
     gp_restarts: int = 2
     policy_iters: int = 100
+    policy_search_seconds: float = 0.0  # wall-time budget per policy search, best policy kept; 0: none
     max_pseudo_inputs: int = 300
     pseudo_input_iters: int = 0  # FITC likelihood iterations moving the pseudo-inputs; 0: random subset
     policy_restarts: int = 1  # fresh controllers (Eq. 4-1) tried when the optimised one predicts ...
@@ -218,6 +219,8 @@ class LearningSettings:
                   "max_pseudo_inputs"):
             check(getattr(self, k) >= 1, k, "must be >= 1")
         check(self.gp_restarts >= 0, "gp_restarts", "must be >= 0")
+        check(math.isfinite(self.policy_search_seconds) and self.policy_search_seconds >= 0,
+              "policy_search_seconds", "must be a finite number >= 0 (0: no budget)")
         check(self.pseudo_input_iters >= 0, "pseudo_input_iters", "must be >= 0")
         check(self.policy_restarts >= 0, "policy_restarts", "must be >= 0")
         check(0 < self.restart_above <= 1, "restart_above", "must be in (0, 1] (a fraction of the cost's maximum)")

@@ -196,7 +196,10 @@ class LearnerNode(Node):
                       "new policy's trial it must pass (solved, mean cost <= the old policy's) before it counts",
                       0, 100),
             ParamSpec("stop_when_solved", True, "end the session at the first solved policy trial (relearning: "
-                      "the first new policy that beats the old one, see confirm_trials)"),
+                      "the first new policy that solves the task and beats the old one, see confirm_trials)"),
+            ParamSpec("policy_search_seconds", float(ln.policy_search_seconds), "wall-time budget of each "
+                      "policy search, the best policy so far kept (0: none; the plant waits meanwhile)",
+                      0.0, 1e6),
             ParamSpec("sigma_pi", float(scn.controller.noise_std), "sigma_eps,pi of the first session (Eq. 3-49)",
                       1e-9, 100.0),
             ParamSpec("seed", int(scn.seed), "seed of the learning sessions (with the session number)", 0,
@@ -526,8 +529,13 @@ class LearnerNode(Node):
             self._check_stop()
             self.message = text
 
-        res = sess.optimise_policy(progress=progress, should_stop=self._check_stop)
+        res = sess.optimise_policy(progress=progress, should_stop=self._check_stop,
+                                   max_seconds=float(self.params.values["policy_search_seconds"]))
         self.policy_s = float(res["seconds"])
+        if res.get("ok"):
+            self.get_logger().info(f"policy search: {res['iterations']} iterations, {res['evaluations']} "
+                                   f"evaluations, {res['seconds']:.1f} s, predicted cost {res['initial_cost']:.3f} "
+                                   f"-> {res['predicted_cost']:.3f} ({res['message']})")
         self._save_policy(sess.policy, session, f"after{n:03d}", n, predicted_cost=res.get("predicted_cost"))
         self.policy = sess.policy
         restarted = f" after {res['restarts']} restart(s) from a fresh controller" if res.get("restarts") else ""

@@ -63,6 +63,8 @@ learning:                     # Algorithm 3.1
   gp_train_iters: 300         # evidence-maximisation iterations per GP restart
   gp_restarts: 2              # extra random restarts of the GP hyper-parameters
   policy_iters: 150           # policy-optimisation iterations per learning iteration (toolbox: 150)
+  policy_search_seconds: 0.0  # wall-time budget per policy search, the best policy so far kept
+                              # (0.0: none); bounds how long an online plant waits for the learner
   max_pseudo_inputs: 300      # switch to the sparse GP above this many points (section 3-5-3)
   pseudo_input_iters: 0       # FITC: 0 = pseudo-inputs are a random subset of the data;
                               # > 0 = that many likelihood iterations moving them (slow)

@@ -104,6 +104,22 @@ def test_rollout_costs_are_in_unit_interval_and_policy_search_descends():
     assert again == pytest.approx(res.predicted_cost, rel=1e-9)
 
 
+def test_a_spent_wall_time_budget_ends_the_search_with_the_best_policy_so_far():
+    rng = np.random.default_rng(3)
+    scn, session, post = _cartpole_model(rng)
+    args = (post, scn.initial_state.mu0, scn.initial_state.sigma0, session.spec)
+    spent = optimise_policy(session.policy.params, *args, max_iter=15, max_seconds=1e-9)
+    # the start is evaluated; the first evaluation the optimiser asks for finds the budget spent
+    assert spent.evaluations == 1 and spent.iterations == 0 and "budget of 1e-09 s spent" in spent.message
+    assert spent.predicted_cost == spent.initial_cost
+    np.testing.assert_array_equal(controllers.flatten(spent.policy), controllers.flatten(session.policy.params))
+    # a budget that is not reached changes nothing
+    free = optimise_policy(session.policy.params, *args, max_iter=4)
+    ample = optimise_policy(session.policy.params, *args, max_iter=4, max_seconds=1e6)
+    assert ample.iterations == free.iterations == 4 and ample.predicted_cost == free.predicted_cost
+    assert ample.predicted_cost < spent.predicted_cost
+
+
 def test_invalid_predictions_are_flagged_not_rewarded():
     from ros2_pilco.core.rollout import step_is_valid
 

@@ -13,7 +13,8 @@ test). The tests judge everything themselves from /pilco/ground_truth:
    monitor calls the learner, which runs the variance trial (σ̂ ≈ 0.04), relearns with
    σ_ε,π = σ̂ from the old policy (``WARM_START_TRIALS`` warm-start trials, then policy trials until a new
    policy solves the task at no more than the old policy's mean warm-start cost in its trial
-   and in two confirmation trials, at most ``RELEARN_TRIALS`` policy trials), publishes new
+   and in two confirmation trials, at most ``RELEARN_TRIALS`` policy trials, each policy search
+   within ``POLICY_SEARCH_SECONDS``), publishes new
    policies and operates again with the one chosen by ``core.pilco.handover_index`` (the old
    one if no new policy beat it). The same evaluation with that policy should give a lower
    mean cost than the old one; when it does not, or the old policy was kept, the test reports
@@ -57,8 +58,13 @@ NEW_SIGMA = 0.04
 # 21.1), so no new policy could count as better. Four halve that variance (and add data).
 WARM_START_TRIALS = 4
 MAX_TRIALS = 15  # policy trials per session (the bound); online runs needed 2-8, offline 3-4
-RELEARN_TRIALS = 6  # at most this many policy trials in the relearning session, after the warm-start trials
+RELEARN_TRIALS = 4  # at most this many policy trials in the relearning session, after the warm-start trials
 # (each promising one also gets up to two confirmation trials: a few seconds, no learning)
+# Wall-time budget of each policy search (learner's policy_search_seconds). Without one, relearning
+# searches took 139-632 s at n = 200-480 beside the other nodes and test worker (session 8, 26-37 min
+# per flagship), while the same searches alone took 85-140 s and had reached J within 1 % of their
+# 100-iteration value after 5 iterations (J 30.67 -> 11.47 -> 11.38).
+POLICY_SEARCH_SECONDS = 60.0
 
 
 def episodes(truth: list[JointState], index: list[UInt64MultiArray], jm: conv.JointMap) -> dict[int, np.ndarray]:
@@ -119,7 +125,8 @@ def launch_and_learn(ros, tmp_path):
                        "--param", "monitor:retrain.enabled=false", "--param", "monitor:retrain.variance_trial=true",
                        "--param", "learner:variance_trial_duration=30.0",
                        "--param", f"monitor:retrain.warm_start_trials={WARM_START_TRIALS}",
-                       "--param", f"learner:max_trials={MAX_TRIALS}")
+                       "--param", f"learner:max_trials={MAX_TRIALS}",
+                       "--param", f"learner:policy_search_seconds={POLICY_SEARCH_SECONDS}")
     for node in ("plant", "controller", "monitor", "learner"):
         ros.wait_for_node(node, timeout=60)
 

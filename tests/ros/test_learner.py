@@ -168,12 +168,19 @@ def test_a_variance_trial_at_unchanged_noise_is_a_false_alarm_and_a_real_change_
     republished = models.wait_for(1, timeout=20, where=lambda m: m.session == 2)[-1]
     assert abs(republished.sigma_pi - 0.03) < 1e-12 and (data / "models" / "s002_false_alarm.npz").exists()
 
-    # a real change: the plant's sigma steps to 0.04, and the same request relearns
+    # a real change: the plant's sigma steps to 0.04, and the same request relearns, its policy
+    # search cut short by a wall-time budget set at run time (spent before the optimiser's first step)
     assert all(r.successful for r in set_params(ros, "plant", **{"noise.std": 0.04}))
+    assert all(r.successful for r in set_params(ros, "learner", policy_search_seconds=0.001))
     assert ros.call(Retrain, f"{NS}/learner/retrain", req).accepted
     status.wait_for(1, timeout=120, where=lambda m: m.session == 3 and m.phase == "warm_start_trial")
     third = status.wait_for(1, timeout=240, where=lambda m: m.phase == "operating" and m.session == 3)[-1]
     assert abs(third.sigma_pi - 0.04) < 0.15 * 0.04, third.sigma_pi
+    searches = re.findall(r"policy search: (\d+) iterations, (\d+) evaluations, [\d.]+ s, predicted cost "
+                          r"[\d.]+ -> [\d.]+ \((.*)\)", learner.output())
+    assert len(searches) == 2, searches  # session 1, then session 3
+    assert int(searches[0][0]) >= 1 and "budget" not in searches[0][2]
+    assert searches[1] == ("0", "1", "wall-time budget of 0.001 s spent"), searches
     assert learner.stop() == 0 and ctrl.stop() == 0
 
 
