@@ -133,9 +133,10 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
     ``controllers.LOG_ELL_RANGE``); returns the best finite policy found.
 
     ``max_seconds`` > 0 ends the search at the first objective evaluation after that many
-    wall seconds (counted from the start, compilation included), keeping the best policy so
-    far: an online learner's plant waits for the search, and its last iterations gain little
-    (cart-pole relearning, n = 300: J 30.67 -> 11.47 in 5 iterations, 11.38 after 100, 123 s).
+    wall seconds, keeping the best policy so far: an online learner's plant waits for the
+    search, and its last iterations gain little (cart-pole relearning, n = 300: J 30.67 ->
+    11.47 in 5 iterations, 11.38 after 100, 123 s). The clock starts after the first
+    evaluation, which compiles the rollout for a new model size (10-30 s under load).
     ``should_stop`` is called before every objective evaluation; an exception it
     raises aborts the search (a node shutting down must not wait for it).
     """
@@ -156,7 +157,7 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
     def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
         if should_stop is not None:
             should_stop()
-        if max_seconds > 0 and best["x"] is not None and time.perf_counter() - start > max_seconds:
+        if max_seconds > 0 and best["x"] is not None and time.perf_counter() - clock["t0"] > max_seconds:
             raise _BudgetSpent
         count["n"] += 1
         f, g = fg(jnp.asarray(x), jlike, jmodel, jm0, js0)
@@ -169,7 +170,9 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
 
     lo, hi = controllers.search_bounds(policy0)
     x0 = np.clip(controllers.flatten(policy0), lo, hi)
+    clock = {"t0": np.inf}
     f0, _ = fun(x0)
+    clock["t0"] = time.perf_counter()
     it = {"k": 0}
 
     def callback(xk: np.ndarray) -> None:
@@ -177,9 +180,13 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
         if progress is not None and it["k"] % 25 == 0:
             progress(f"policy search iteration {it['k']}: J = {best['f']:.4f}")
 
+    # maxls 50 (scipy's default 20): along the first search direction of a GP-controller policy
+    # (cart-pole relearning, sparse model, σ_ε,π = 0.04) J rose from 9.15 to 17.8 within a step of
+    # 1e-3, and the line search gave up after 20 evaluations with no iteration done ("ABNORMAL");
+    # with 50 the same search ran its 100 iterations to J = 8.31.
     try:
         res = minimize(fun, x0, jac=True, method="L-BFGS-B", callback=callback, bounds=Bounds(lo, hi),
-                       options={"maxiter": int(max_iter), "maxcor": 20})
+                       options={"maxiter": int(max_iter), "maxcor": 20, "maxls": 50})
         iterations, message = int(res.nit), str(res.message)
     except _BudgetSpent:
         iterations, message = it["k"], f"wall-time budget of {max_seconds:g} s spent"
