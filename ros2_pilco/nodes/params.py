@@ -9,7 +9,10 @@ that sees the whole candidate configuration) in an on-set callback, returning a
 ``SetParametersResult`` with the reason on rejection, and applies accepted changes in a
 post-set callback.
 
-ROS parameters are statically typed: a double parameter must be given as ``1.0``, not ``1``.
+ROS parameters are statically typed. At start-up, an integer given for a double parameter
+(``-p trial_timeout:=30``) is read as that double, with a warning; any other wrong type, or
+a value out of range, is a :class:`ParameterError` naming the parameter, which
+``runtime.run_node`` reports in one line (exit code 2) instead of a traceback.
 """
 
 from __future__ import annotations
@@ -19,10 +22,15 @@ from dataclasses import dataclass
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 Values = dict[str, Any]
+
+
+class ParameterError(ValueError):
+    """A start-up parameter value the node cannot use (wrong type, out of range, not a choice)."""
 
 
 @dataclass(frozen=True)
@@ -80,17 +88,41 @@ def declare(node: Node, specs: Sequence[ParamSpec]) -> Values:
     """
     values: Values = {}
     for spec in specs:
-        if spec.array_type is not None and not spec.default:
-            p = node.declare_parameter(spec.name, _ARRAY_TYPES[spec.array_type], spec.descriptor())
-            value = [] if p.value is None else list(p.value)
-        else:
-            p = node.declare_parameter(spec.name, spec.default, spec.descriptor())
-            value = _plain(p.value)
+        typed = spec.array_type is not None and not spec.default
+        p = _declare_one(node, spec, _ARRAY_TYPES[spec.array_type] if typed else spec.default)
+        value = ([] if p.value is None else list(p.value)) if typed else _plain(p.value)
         reason = spec.check(value)
         if reason is not None:
-            raise ValueError(f"{node.get_fully_qualified_name()}: {reason}")
+            raise ParameterError(f"{node.get_fully_qualified_name()}: {reason}")
         values[spec.name] = value
     return values
+
+
+_AS_DOUBLE = {Parameter.Type.INTEGER: Parameter.Type.DOUBLE, Parameter.Type.INTEGER_ARRAY: Parameter.Type.DOUBLE_ARRAY}
+
+
+def _declare_one(node: Node, spec: ParamSpec, default: Any) -> Parameter:
+    """Declare one parameter; an integer override of a double one is read as a double."""
+    where = f"{node.get_fully_qualified_name()}: parameter {spec.name}"
+    try:
+        try:
+            return node.declare_parameter(spec.name, default, spec.descriptor())
+        except InvalidParameterTypeException:
+            # rclpy keeps the -p / parameters-file values in _parameter_overrides (no public accessor)
+            overrides = getattr(node, "_parameter_overrides", None)
+            given = overrides.get(spec.name) if isinstance(overrides, dict) else None
+            wanted = Parameter.Type.from_parameter_value(default) if not isinstance(default, Parameter.Type) \
+                else default
+            if given is None or _AS_DOUBLE.get(given.type_) != wanted:
+                shown = "?" if given is None else f"{given.value!r} ({given.type_.name.lower()})"
+                raise ParameterError(f"{where} must be of type {wanted.name.lower()}; got {shown}") from None
+            as_double = [float(v) for v in given.value] if wanted == Parameter.Type.DOUBLE_ARRAY else float(given.value)
+            overrides[spec.name] = Parameter(spec.name, wanted, as_double)
+            node.get_logger().warning(f"parameter {spec.name}: integer {given.value!r} read as {as_double!r} "
+                                      f"(a double parameter; write {as_double!r})")
+            return node.declare_parameter(spec.name, default, spec.descriptor())
+    except InvalidParameterValueException as exc:
+        raise ParameterError(f"{where}: {exc}") from None
 
 
 def _plain(value: Any) -> Any:

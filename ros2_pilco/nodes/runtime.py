@@ -16,6 +16,8 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, Si
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from ros2_pilco.nodes.params import ParameterError
+
 # Seconds the process may take to end once the node is closed (entities destroyed, the
 # context shut down, executor threads joined by the interpreter) before it leaves anyway.
 EXIT_GRACE = 10.0
@@ -97,7 +99,11 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *, 
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, on_signal)
         core_log = forward_core_logging()
-        node = factory()
+        try:
+            node = factory()
+        except ParameterError as exc:  # a user's start-up value: one clear line, no traceback
+            rclpy.logging.get_logger("ros2_pilco").error(str(exc))
+            return 2
         name = node.get_name()
         core_log.logger = node.get_logger()
         executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()

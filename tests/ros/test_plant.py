@@ -208,3 +208,30 @@ def test_noise_sigma_and_kind_change_at_run_time(ros):
     values = np.unique(np.round(eps, 9))
     assert set(values) <= {-0.2, 0.0, 0.2}, "salt-and-pepper noise takes the values 0 and +-a"
     assert plant.stop() == 0, plant.output()
+
+
+def test_start_up_parameters_an_integer_double_is_read_as_a_double_and_bad_values_fail_in_one_line(ros):
+    """`-p command_timeout:=2` (an integer for a double) works, with a warning; a string for a
+    double, or a value out of range, ends the node with code 2 and one error line naming it."""
+    from rcl_interfaces.msg import ParameterType
+    from rcl_interfaces.srv import GetParameters
+
+    plant = start_node(ros, "plant", params={"mode": "lockstep", "command_timeout": 2, "lockstep_max_rate": 20})
+    ros.wait_for_service(f"{NS}/plant/get_parameters")
+    got = ros.call(GetParameters, f"{NS}/plant/get_parameters",
+                   GetParameters.Request(names=["command_timeout", "lockstep_max_rate"])).values
+    assert [(v.type, v.double_value) for v in got] == [(ParameterType.PARAMETER_DOUBLE, 2.0),
+                                                       (ParameterType.PARAMETER_DOUBLE, 20.0)]
+    assert "parameter command_timeout: integer 2 read as 2.0" in plant.output(), plant.output()
+    # at run time a wrong type is rejected with the reason (rclpy's static typing), the value kept
+    answer = set_params(ros, "plant", command_timeout=3)[0]
+    assert not answer.successful and "type" in answer.reason.lower(), answer.reason
+    assert plant.alive()
+    assert plant.stop() == 0, plant.output()
+    for bad, text in (({"command_timeout": "soon"},
+                       "/pilco/plant: parameter command_timeout must be of type double; got 'soon' (string)"),
+                      ({"real_time_factor": 1000.0}, "/pilco/plant: parameter real_time_factor: ")):
+        node = start_node(ros, "plant", "bad_plant", params=bad)
+        wait_until(lambda: not node.alive(), 30, "the node to exit")
+        out = node.output()
+        assert node.proc.returncode == 2 and text in out and "Traceback" not in out, out
