@@ -24,9 +24,8 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from ros2_pilco.core.scenario import load_scenario
 from ros2_pilco.nodes import conversions as conv
-from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare
+from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare, declare_scenario
 from ros2_pilco.nodes.runtime import run_node
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
 
@@ -44,9 +43,7 @@ def _stats_ms(values: deque) -> dict[str, float]:
 class ControllerNode(Node):
     def __init__(self) -> None:
         super().__init__("controller")
-        scn_name = declare(self, [ParamSpec("scenario", "cartpole", "scenario name or YAML path (read-only)",
-                                            read_only=True)])["scenario"]
-        scn = load_scenario(scn_name)
+        scn = declare_scenario(self)
         self.jm = conv.JointMap.for_plant(scn.plant.name, scn.control_dim)
         self.angle_idx = tuple(scn.angle_idx)
         self.specs = [

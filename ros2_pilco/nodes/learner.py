@@ -54,10 +54,10 @@ from ros2_pilco.core.gp import GPPosterior
 from ros2_pilco.core.persistence import Journal, load_artifact, load_dataset, save_artifact, save_dataset
 from ros2_pilco.core.pilco import PilcoSession, Verdict, handover_index, judge_relearned, model_arrays, with_sigma_pi
 from ros2_pilco.core.policy import Policy
-from ros2_pilco.core.scenario import Scenario, load_scenario
+from ros2_pilco.core.scenario import Scenario
 from ros2_pilco.core.tracker import estimate_sigma, noise_changed
 from ros2_pilco.nodes import conversions as conv
-from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, declare
+from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, declare, declare_scenario
 from ros2_pilco.nodes.runtime import run_node
 from ros2_pilco_msgs.msg import GPModel, LearnerStatus
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
@@ -177,9 +177,7 @@ class Collector:
 class LearnerNode(Node):
     def __init__(self) -> None:
         super().__init__("learner")
-        scn_name = declare(self, [ParamSpec("scenario", "cartpole", "scenario name or YAML path (read-only)",
-                                            read_only=True)])["scenario"]
-        self.scn: Scenario = load_scenario(scn_name)
+        self.scn: Scenario = declare_scenario(self)
         scn = self.scn
         self.jm = conv.JointMap.for_plant(scn.plant.name, scn.control_dim)
         self.dt_ns = conv.dt_ns(scn.dt)

@@ -25,10 +25,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from ros2_pilco.core import residuals
-from ros2_pilco.core.scenario import load_scenario
 from ros2_pilco.core.tracker import TrackerConfig, VarianceTracker
 from ros2_pilco.nodes import conversions as conv
-from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare
+from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare, declare_scenario
 from ros2_pilco.nodes.runtime import run_node
 from ros2_pilco_msgs.msg import GPModel, TrackerStatus
 from ros2_pilco_msgs.srv import Retrain
@@ -51,9 +50,7 @@ def tracker_config(v: Values, dim: int) -> TrackerConfig:
 class MonitorNode(Node):
     def __init__(self) -> None:
         super().__init__("monitor")
-        scn_name = declare(self, [ParamSpec("scenario", "cartpole", "scenario name or YAML path (read-only)",
-                                            read_only=True)])["scenario"]
-        scn = load_scenario(scn_name)
+        scn = declare_scenario(self)
         self.jm = conv.JointMap.for_plant(scn.plant.name, scn.control_dim)
         self.angle_idx = tuple(scn.angle_idx)
         self.state_names = tuple(scn.plant.state_names)

@@ -19,12 +19,15 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+
+if TYPE_CHECKING:
+    from ros2_pilco.core.scenario import Scenario
 
 Values = dict[str, Any]
 
@@ -96,6 +99,19 @@ def declare(node: Node, specs: Sequence[ParamSpec]) -> Values:
             raise ParameterError(f"{node.get_fully_qualified_name()}: {reason}")
         values[spec.name] = value
     return values
+
+
+def declare_scenario(node: Node) -> "Scenario":
+    """Declare the read-only ``scenario`` parameter (a name or YAML path) and load it; a missing
+    or invalid file is a :class:`ParameterError` with the loader's message."""
+    from ros2_pilco.core.scenario import load_scenario
+
+    name = declare(node, [ParamSpec("scenario", "cartpole", "scenario name or YAML path (read-only)",
+                                    read_only=True)])["scenario"]
+    try:
+        return load_scenario(name)
+    except (OSError, ValueError) as exc:
+        raise ParameterError(f"{node.get_fully_qualified_name()}: parameter scenario {name!r}: {exc}") from None
 
 
 _AS_DOUBLE = {Parameter.Type.INTEGER: Parameter.Type.DOUBLE, Parameter.Type.INTEGER_ARRAY: Parameter.Type.DOUBLE_ARRAY}

@@ -41,9 +41,8 @@ from std_srvs.srv import Trigger
 
 from ros2_pilco.core.noise import NOISE_KINDS, NoiseModel, NoiseSchedule, make_noise
 from ros2_pilco.core.plants import make_plant, simulate_step
-from ros2_pilco.core.scenario import load_scenario
 from ros2_pilco.nodes import conversions as conv
-from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare
+from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare, declare_scenario
 from ros2_pilco.nodes.runtime import run_node
 
 # scenario noise parameter names -> core.noise keyword names
@@ -66,9 +65,7 @@ def build_noise(v: Values) -> tuple[NoiseModel, NoiseSchedule]:
 class PlantNode(Node):
     def __init__(self) -> None:
         super().__init__("plant")
-        scn_name = declare(self, [ParamSpec("scenario", "cartpole", "scenario name or YAML path (read-only)",
-                                            read_only=True)])["scenario"]
-        scn = load_scenario(scn_name)
+        scn = declare_scenario(self)
         self.scn = scn
         self.plant = make_plant(scn.plant.name, **dict(scn.plant.params))
         self.jm = conv.JointMap.for_plant(scn.plant.name, scn.control_dim)

@@ -210,12 +210,15 @@ def test_noise_sigma_and_kind_change_at_run_time(ros):
     assert plant.stop() == 0, plant.output()
 
 
-def test_start_up_parameters_an_integer_double_is_read_as_a_double_and_bad_values_fail_in_one_line(ros):
+def test_start_up_parameters_an_integer_double_is_read_as_a_double_and_bad_values_fail_in_one_line(ros, tmp_path):
     """`-p command_timeout:=2` (an integer for a double) works, with a warning; a string for a
-    double, or a value out of range, ends the node with code 2 and one error line naming it."""
+    double, a value out of range or a missing or invalid scenario file ends the node with code 2
+    and one error line naming the parameter."""
     from rcl_interfaces.msg import ParameterType
     from rcl_interfaces.srv import GetParameters
 
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("name: broken\nhorizon: -3\n")
     plant = start_node(ros, "plant", params={"mode": "lockstep", "command_timeout": 2, "lockstep_max_rate": 20})
     ros.wait_for_service(f"{NS}/plant/get_parameters")
     got = ros.call(GetParameters, f"{NS}/plant/get_parameters",
@@ -230,7 +233,10 @@ def test_start_up_parameters_an_integer_double_is_read_as_a_double_and_bad_value
     assert plant.stop() == 0, plant.output()
     for bad, text in (({"command_timeout": "soon"},
                        "/pilco/plant: parameter command_timeout must be of type double; got 'soon' (string)"),
-                      ({"real_time_factor": 1000.0}, "/pilco/plant: parameter real_time_factor: ")):
+                      ({"real_time_factor": 1000.0}, "/pilco/plant: parameter real_time_factor: "),
+                      ({"scenario": str(tmp_path / "missing.yaml")},
+                       f"/pilco/plant: parameter scenario '{tmp_path / 'missing.yaml'}': [Errno 2] No such file"),
+                      ({"scenario": str(broken)}, f"/pilco/plant: parameter scenario '{broken}': broken.yaml: ")):
         node = start_node(ros, "plant", "bad_plant", params=bad)
         wait_until(lambda: not node.alive(), 30, "the node to exit")
         out = node.output()
