@@ -14,7 +14,7 @@ test). The tests judge everything themselves from /pilco/ground_truth:
    σ_ε,π = σ̂ from the old policy (``WARM_START_TRIALS`` warm-start trials, then policy trials until a new
    policy solves the task at no more than the old policy's mean warm-start cost in its trial
    and in two confirmation trials, at most ``RELEARN_TRIALS`` policy trials, each policy search
-   within ``POLICY_SEARCH_SECONDS``), publishes new
+   within ``POLICY_SEARCH_SECONDS``; ``FIRST_SESSION_SEARCH_SECONDS`` in the first session), publishes new
    policies and operates again with the one chosen by ``core.pilco.handover_index`` (the old
    one if no new policy beat it). The same evaluation with that policy should give a lower
    mean cost than the old one; when it does not, or the old policy was kept, the test reports
@@ -63,8 +63,10 @@ RELEARN_TRIALS = 4  # at most this many policy trials in the relearning session,
 # Wall-time budget of each policy search (learner's policy_search_seconds). Without one, relearning
 # searches took 139-632 s at n = 200-480 beside the other nodes and test worker (session 8, 26-37 min
 # per flagship), while the same searches alone took 85-140 s and had reached J within 1 % of their
-# 100-iteration value after 5 iterations (J 30.67 -> 11.47 -> 11.38).
+# 100-iteration value after 5 iterations (J 30.67 -> 11.47 -> 11.38). The first session gets twice
+# as long: at 60 s a slow learner (12 trials, session 9) had searches of 10-19 iterations from trial 6.
 POLICY_SEARCH_SECONDS = 60.0
+FIRST_SESSION_SEARCH_SECONDS = 120.0
 
 
 def episodes(truth: list[JointState], index: list[UInt64MultiArray], jm: conv.JointMap) -> dict[int, np.ndarray]:
@@ -126,7 +128,7 @@ def launch_and_learn(ros, tmp_path):
                        "--param", "learner:variance_trial_duration=30.0",
                        "--param", f"monitor:retrain.warm_start_trials={WARM_START_TRIALS}",
                        "--param", f"learner:max_trials={MAX_TRIALS}",
-                       "--param", f"learner:policy_search_seconds={POLICY_SEARCH_SECONDS}")
+                       "--param", f"learner:policy_search_seconds={FIRST_SESSION_SEARCH_SECONDS}")
     for node in ("plant", "controller", "monitor", "learner"):
         ros.wait_for_node(node, timeout=60)
 
@@ -179,7 +181,8 @@ def test_launched_system_learns_the_swing_up_then_adapts_to_a_noise_step(ros, tm
     # ---- A-PILCO: trigger -> variance trial -> relearn -> new policy ----------------------
     for name in ("truth", "index", "tracker"):  # not needed while relearning: spare the CPU for the learner
         ros.unsubscribe(topics[name])
-    assert all(r.successful for r in set_params(ros, "learner", max_trials=RELEARN_TRIALS))
+    assert all(r.successful for r in set_params(ros, "learner", max_trials=RELEARN_TRIALS,
+                                                policy_search_seconds=POLICY_SEARCH_SECONDS))
     assert all(r.successful for r in set_params(ros, "monitor", **{"retrain.enabled": True}))
     status.wait_for(1, timeout=120, where=lambda m: m.session > old_session)
     new = status.wait_for(1, timeout=TIMEOUT, where=lambda m: m.session > old_session
