@@ -86,14 +86,13 @@ _ARRAY_TYPES = {"int": Parameter.Type.INTEGER_ARRAY, "double": Parameter.Type.DO
 def declare(node: Node, specs: Sequence[ParamSpec]) -> Values:
     """Declare ``specs`` on ``node``; return the effective values (overrides applied).
 
-    Raises ValueError when a start-up value violates its choices (rclpy itself rejects
-    out-of-range numbers and wrong types).
+    Raises :class:`ParameterError` for a start-up value of the wrong type (an integer for a
+    double is read as the double, see :func:`_declare_one`), out of range or not one of its choices.
     """
     values: Values = {}
     for spec in specs:
         typed = spec.array_type is not None and not spec.default
-        p = _declare_one(node, spec, _ARRAY_TYPES[spec.array_type] if typed else spec.default)
-        value = ([] if p.value is None else list(p.value)) if typed else _plain(p.value)
+        value = _plain(_declare_one(node, spec, _ARRAY_TYPES[spec.array_type] if typed else spec.default).value)
         reason = spec.check(value)
         if reason is not None:
             raise ParameterError(f"{node.get_fully_qualified_name()}: {reason}")
@@ -124,21 +123,26 @@ def _declare_one(node: Node, spec: ParamSpec, default: Any) -> Parameter:
         try:
             return node.declare_parameter(spec.name, default, spec.descriptor())
         except InvalidParameterTypeException:
-            # rclpy keeps the -p / parameters-file values in _parameter_overrides (no public accessor)
-            overrides = getattr(node, "_parameter_overrides", None)
-            given = overrides.get(spec.name) if isinstance(overrides, dict) else None
-            wanted = Parameter.Type.from_parameter_value(default) if not isinstance(default, Parameter.Type) \
-                else default
-            if given is None or _AS_DOUBLE.get(given.type_) != wanted:
-                shown = "?" if given is None else f"{given.value!r} ({given.type_.name.lower()})"
-                raise ParameterError(f"{where} must be of type {wanted.name.lower()}; got {shown}") from None
-            as_double = [float(v) for v in given.value] if wanted == Parameter.Type.DOUBLE_ARRAY else float(given.value)
-            overrides[spec.name] = Parameter(spec.name, wanted, as_double)
-            node.get_logger().warning(f"parameter {spec.name}: integer {given.value!r} read as {as_double!r} "
-                                      f"(a double parameter; write {as_double!r})")
+            _override_integer_as_double(node, spec.name, default, where)
             return node.declare_parameter(spec.name, default, spec.descriptor())
     except InvalidParameterValueException as exc:
         raise ParameterError(f"{where}: {exc}") from None
+
+
+def _override_integer_as_double(node: Node, name: str, default: Any, where: str) -> None:
+    """Replace an integer (array) override of the double (array) parameter ``name`` by its
+    double value, with a warning; any other type mismatch is a :class:`ParameterError`."""
+    # rclpy keeps the -p / parameters-file values in _parameter_overrides (no public accessor)
+    overrides = getattr(node, "_parameter_overrides", None)
+    given = overrides.get(name) if isinstance(overrides, dict) else None
+    wanted = default if isinstance(default, Parameter.Type) else Parameter.Type.from_parameter_value(default)
+    if given is None or _AS_DOUBLE.get(given.type_) != wanted:
+        shown = "?" if given is None else f"{given.value!r} ({given.type_.name.lower()})"
+        raise ParameterError(f"{where} must be of type {wanted.name.lower()}; got {shown}")
+    as_double = [float(v) for v in given.value] if wanted == Parameter.Type.DOUBLE_ARRAY else float(given.value)
+    overrides[name] = Parameter(name, wanted, as_double)
+    node.get_logger().warning(f"parameter {name}: integer {given.value!r} read as {as_double!r} "
+                              f"(a double parameter; write {as_double!r})")
 
 
 def _plain(value: Any) -> Any:
