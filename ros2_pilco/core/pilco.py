@@ -57,6 +57,19 @@ def rollout_spec(scn: Scenario) -> RolloutSpec:
     return RolloutSpec(state_layout(scn), u_max, cost_spec(scn), int(scn.horizon))
 
 
+def policy_input_variance(scn: Scenario, sigma_pi: float) -> np.ndarray | None:
+    """Measurement-noise variance [D] on the controller's input in the rollout (Eq. (3-2)).
+
+    None (``learning.policy_input_noise: model``): the GP model's sn²/2, as the PILCO toolbox.
+    That noise also holds what input noise does to the targets, so at σ = 0.04 the cart-pole
+    model's θ̇ noise implied 0.13 on the controller's input. ``sigma_pi``: σ_ε,π² on every
+    state, the variance A-PILCO measured in its variance trial (Eq. (7-5)).
+    """
+    if scn.learning.policy_input_noise == "model":
+        return None
+    return np.full(scn.state_dim, float(sigma_pi) ** 2)
+
+
 def initial_policy(scn: Scenario, rng: np.random.Generator, sigma_pi: float | None = None) -> Policy:
     """A fresh controller initialised as Eq. (4-1), acting on the input features."""
     lay = state_layout(scn)
@@ -259,7 +272,7 @@ class PilcoSession:
         def search(params):
             return optimise_policy(params, self.model, scn.initial_state.mu0, scn.initial_state.sigma0, self.spec,
                                    max_iter=ls.policy_iters, max_seconds=budget, progress=progress,
-                                   should_stop=should_stop)
+                                   should_stop=should_stop, obs_var=policy_input_variance(scn, self.sigma_pi))
 
         try:
             res = search(self.policy.params)

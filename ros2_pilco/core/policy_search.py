@@ -46,7 +46,7 @@ class PolicySearchResult:
 
 
 def value_and_grad_fn(like: controllers.ControllerParams, spec: RolloutSpec) -> Callable:
-    """A jitted ``(vec, like, model, m0, s0) -> (J, dJ/dvec)`` for policies of ``like``'s type.
+    """A jitted ``(vec, like, model, m0, s0[, obs_var]) -> (J, dJ/dvec)`` for policies of ``like``'s type.
 
     ``like`` supplies the fixed entries (σ_ε,π of a GP controller) as an argument, not a
     compiled-in constant, and the function is cached per (controller type, spec): a new
@@ -60,8 +60,8 @@ def value_and_grad_fn(like: controllers.ControllerParams, spec: RolloutSpec) -> 
 def _value_and_grad_fn(kind: type, spec: RolloutSpec) -> Callable:
     import jax
 
-    def objective(vec, like, model, m0, s0):
-        return expected_return(controllers.unflatten(vec, like), model, m0, s0, spec)
+    def objective(vec, like, model, m0, s0, obs_var=None):
+        return expected_return(controllers.unflatten(vec, like), model, m0, s0, spec, obs_var)
 
     return jax.jit(jax.value_and_grad(objective))
 
@@ -128,7 +128,8 @@ def release_compiled_if_crowded(fraction: float = 0.6) -> bool:
 def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m0: np.ndarray,
                     s0: np.ndarray, spec: RolloutSpec, *, max_iter: int = 150, max_seconds: float = 0.0,
                     progress: Callable[[str], None] | None = None,
-                    should_stop: Callable[[], None] | None = None) -> PolicySearchResult:
+                    should_stop: Callable[[], None] | None = None,
+                    obs_var: np.ndarray | None = None) -> PolicySearchResult:
     """Minimise J(ψ) from ``policy0`` (log length-scales kept in
     ``controllers.LOG_ELL_RANGE``); returns the best finite policy found.
 
@@ -139,6 +140,8 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
     evaluation, which compiles the rollout for a new model size (10-30 s under load).
     ``should_stop`` is called before every objective evaluation; an exception it
     raises aborts the search (a node shutting down must not wait for it).
+    ``obs_var`` [D]: measurement-noise variance of the controller's input in the rollout
+    (None: the model's sn²/2, ``rollout.propagate``).
     """
     import jax.numpy as jnp
 
@@ -151,6 +154,7 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
     jlike = type(policy0)(*(jnp.asarray(a, dtype=float) for a in policy0))
     jmodel = GPPosterior(*(None if a is None else jnp.asarray(a) for a in padded(model)))
     jm0, js0 = jnp.asarray(m0, dtype=float), jnp.asarray(s0, dtype=float)
+    jnoise = None if obs_var is None else jnp.asarray(obs_var, dtype=float)
     best = {"f": np.inf, "x": None}
     count = {"n": 0}
 
@@ -160,7 +164,7 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
         if max_seconds > 0 and best["x"] is not None and time.perf_counter() - clock["t0"] > max_seconds:
             raise _BudgetSpent
         count["n"] += 1
-        f, g = fg(jnp.asarray(x), jlike, jmodel, jm0, js0)
+        f, g = fg(jnp.asarray(x), jlike, jmodel, jm0, js0, jnoise)
         f, g = float(f), np.asarray(g, dtype=float)
         if not (np.isfinite(f) and np.all(np.isfinite(g))):
             return 1e6, np.zeros_like(x)

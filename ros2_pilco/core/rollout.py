@@ -71,15 +71,20 @@ def observation_variance(model: GPPosterior) -> Array:
 
 
 def propagate(m: Array, s: Array, model: GPPosterior, policy: controllers.ControllerParams,
-              spec: RolloutSpec) -> tuple[Array, Array]:
-    """One step ``N(m, s) -> N(m_next, s_next)``; m: [D], s: [D, D]."""
+              spec: RolloutSpec, obs_var: Array | None = None) -> tuple[Array, Array]:
+    """One step ``N(m, s) -> N(m_next, s_next)``; m: [D], s: [D, D].
+
+    ``obs_var`` [D]: measurement-noise variance of the controller's input; None: the
+    model's own (:func:`observation_variance`).
+    """
     xp = xp_of(m, s, model.X, *policy)
+    noise = observation_variance(model) if obs_var is None else xp.asarray(obs_var)
     lay = spec.layout
     d, dz, f = lay.state_dim, lay.full_dim, spec.action_dim
     fi = lay.feature_idx
     # 1. true and measured augmented state (Appendix A-1)
     mz, sz = augment(m, s, lay.angle_idx)
-    _, szn = augment(m, s + xp.diag(observation_variance(model)), lay.angle_idx)
+    _, szn = augment(m, s + xp.diag(noise), lay.angle_idx)
     # 2. controller on the measured features, then saturation (Eqs. (3-32), (3-54)-(3-66))
     pi = controllers.moments(policy, mz[fi], szn[fi][:, fi])
     u = saturation_moments(pi.mean, pi.cov, xp.asarray(spec.u_max))
@@ -109,7 +114,7 @@ def nearest_psd_shift(s: Array) -> Array:
 
 
 def rollout(policy: controllers.ControllerParams, model: GPPosterior, m0: Array, s0: Array,
-            spec: RolloutSpec, *, checkpoint: bool = False):
+            spec: RolloutSpec, *, checkpoint: bool = False, obs_var: Array | None = None):
     """Predicted state distributions and expected costs over the horizon (JAX).
 
     Returns (means [H+1, D], covs [H+1, D, D], cost means [H], cost variances [H]).
@@ -117,13 +122,14 @@ def rollout(policy: controllers.ControllerParams, model: GPPosterior, m0: Array,
     its intermediates (memory O(H) states instead of O(H n^2)). Off by default:
     at n = 300, H = 40 the stored intermediates take well under 1 GB and skipping
     the recomputation halves the gradient time (0.46 s -> 0.25 s measured).
+    ``obs_var``: as in :func:`propagate`.
     """
     import jax
     import jax.numpy as jnp
 
     def step(carry, _):
         m, s = carry
-        m1, s1 = propagate(m, s, model, policy, spec)
+        m1, s1 = propagate(m, s, model, policy, spec, obs_var)
         c, v = expected_cost(spec.cost, m1, s1)
         return (m1, s1), (m1, s1, c, v, step_is_valid(s1, c))
 
@@ -147,9 +153,9 @@ def step_is_valid(s: Array, c: Array, tol: float = 1e-7) -> Array:
 
 
 def expected_return(policy: controllers.ControllerParams, model: GPPosterior, m0: Array, s0: Array,
-                    spec: RolloutSpec) -> Array:
+                    spec: RolloutSpec, obs_var: Array | None = None) -> Array:
     """J = sum_{t=1..H} E[c(x_t)] (Eq. (3-3)); the t = 0 term does not depend on the policy.
 
     NaN if any predicted step is numerically invalid (see :func:`rollout`).
     """
-    return rollout(policy, model, m0, s0, spec)[2].sum()
+    return rollout(policy, model, m0, s0, spec, obs_var=obs_var)[2].sum()

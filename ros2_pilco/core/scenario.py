@@ -196,6 +196,9 @@ class NoiseSettings:
         return s
 
 
+POLICY_INPUT_NOISE = ("model", "sigma_pi")
+
+
 @dataclass(frozen=True)
 class LearningSettings:
     """Learning-loop budgets (Algorithm 3.1); sparse GP above ``max_pseudo_inputs`` points."""
@@ -207,6 +210,7 @@ class LearningSettings:
     gp_restarts: int = 2
     policy_iters: int = 100
     policy_search_seconds: float = 0.0  # wall-time budget per policy search, best policy kept; 0: none
+    policy_input_noise: str = "model"  # noise on the controller's input in the rollout: model sn²/2 or sigma_pi²
     max_pseudo_inputs: int = 300
     pseudo_input_iters: int = 0  # FITC likelihood iterations moving the pseudo-inputs; 0: random subset
     policy_restarts: int = 1  # fresh controllers (Eq. 4-1) tried when the optimised one predicts ...
@@ -221,6 +225,8 @@ class LearningSettings:
         check(self.gp_restarts >= 0, "gp_restarts", "must be >= 0")
         check(math.isfinite(self.policy_search_seconds) and self.policy_search_seconds >= 0,
               "policy_search_seconds", "must be a finite number >= 0 (0: no budget)")
+        check(self.policy_input_noise in POLICY_INPUT_NOISE, "policy_input_noise",
+              f"must be one of {', '.join(POLICY_INPUT_NOISE)}")
         check(self.pseudo_input_iters >= 0, "pseudo_input_iters", "must be >= 0")
         check(self.policy_restarts >= 0, "policy_restarts", "must be >= 0")
         check(0 < self.restart_above <= 1, "restart_above", "must be in (0, 1] (a fraction of the cost's maximum)")

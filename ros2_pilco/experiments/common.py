@@ -34,7 +34,7 @@ from ros2_pilco.core.noise import NoiseSchedule
 from ros2_pilco.core import offline
 from ros2_pilco.core.offline import SimulatedSystem, save_policy_and_model, versions
 from ros2_pilco.core.persistence import load_artifact
-from ros2_pilco.core.pilco import PilcoSession, cost_spec, rollout_spec
+from ros2_pilco.core.pilco import PilcoSession, cost_spec, policy_input_variance, rollout_spec
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario
 from ros2_pilco.core.trig import wrap_to_pi
@@ -138,11 +138,11 @@ def predicted_means(policy: Policy, model: GPPosterior, scn: Scenario) -> np.nda
     """Mean of the moment-matching long-term prediction [H+1, D] (Eq. (3-9), NumPy)."""
     from ros2_pilco.core.rollout import propagate
 
-    spec = rollout_spec(scn)
+    spec, noise = rollout_spec(scn), policy_input_variance(scn, policy.sigma_pi)
     m, s = scn.initial_state.mu0, scn.initial_state.sigma0
     out = [m]
     for _ in range(scn.horizon):
-        m, s = propagate(m, s, model, policy.params, spec)
+        m, s = propagate(m, s, model, policy.params, spec, noise)
         out.append(np.asarray(m))
     return np.stack(out)
 

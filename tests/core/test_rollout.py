@@ -15,9 +15,10 @@ import jax.numpy as jnp  # noqa: E402
 
 from ros2_pilco.core import controllers  # noqa: E402
 from ros2_pilco.core.gp import GPHyper, posterior, predict  # noqa: E402
-from ros2_pilco.core.pilco import PilcoSession  # noqa: E402
+from ros2_pilco.core import policy_search  # noqa: E402
+from ros2_pilco.core.pilco import PilcoSession, policy_input_variance  # noqa: E402
 from ros2_pilco.core.policy_search import optimise_policy  # noqa: E402
-from ros2_pilco.core.rollout import expected_return, propagate, rollout  # noqa: E402
+from ros2_pilco.core.rollout import expected_return, observation_variance, propagate, rollout  # noqa: E402
 from ros2_pilco.core.scenario import load_scenario  # noqa: E402
 
 
@@ -59,6 +60,33 @@ def test_propagate_with_vanishing_uncertainty_equals_point_prediction():
     u = session.policy.action(m)
     mean, _ = predict(post, session.layout.gp_inputs(m, u))
     np.testing.assert_allclose(m1, m + mean, rtol=1e-5, atol=1e-7)
+
+
+def test_controller_input_noise_is_the_models_unless_given():
+    """``obs_var`` None is the model's sn²/2; more noise on the controller's input leaves the
+    state mean of a step's prediction to the controller and changes its spread."""
+    rng = np.random.default_rng(5)
+    scn, session, post = _cartpole_model(rng, noise=0.05)
+    m, s = np.array([0.1, -0.2, 0.3, 0.5]), np.diag([0.02, 0.03, 0.04, 0.05])
+    own = propagate(m, s, post, session.policy.params, session.spec)
+    same = propagate(m, s, post, session.policy.params, session.spec, observation_variance(post))
+    more = propagate(m, s, post, session.policy.params, session.spec, np.full(4, 0.3 ** 2))
+    for a, b in zip(own, same):
+        np.testing.assert_allclose(a, b, rtol=1e-12)
+    assert np.abs(more[1] - own[1]).max() > 1e-4
+    # the session passes σ_ε,π² on every state with policy_input_noise: sigma_pi
+    assert policy_input_variance(scn, 0.04) is None
+    scn2 = scn.with_overrides({"learning.policy_input_noise": "sigma_pi"})
+    np.testing.assert_allclose(policy_input_variance(scn2, 0.04), np.full(4, 0.04 ** 2))
+    spec, like = session.spec, session.policy.params
+    vec, m0, s0 = controllers.flatten(like), scn.initial_state.mu0, scn.initial_state.sigma0
+    fg = policy_search.value_and_grad_fn(like, spec)
+    j_own, _ = fg(jnp.asarray(vec), like, post, m0, s0)
+    j_more, g_more = fg(jnp.asarray(vec), like, post, m0, s0, jnp.full(4, 0.3 ** 2))
+    assert float(j_own) == pytest.approx(float(expected_return(like, post, m0, s0, spec)), rel=1e-10)
+    assert float(j_more) == pytest.approx(float(expected_return(like, post, m0, s0, spec, np.full(4, 0.09))),
+                                          rel=1e-10)
+    assert float(j_more) != pytest.approx(float(j_own), rel=1e-6) and np.all(np.isfinite(g_more))
 
 
 def test_rollout_gradient_matches_central_finite_differences():
