@@ -171,7 +171,7 @@ def test_a_variance_trial_at_unchanged_noise_is_a_false_alarm_and_a_real_change_
     # a real change: the plant's sigma steps to 0.04, and the same request relearns, its policy
     # search cut short by a wall-time budget set at run time (spent before the optimiser's first step)
     assert all(r.successful for r in set_params(ros, "plant", **{"noise.std": 0.04}))
-    assert all(r.successful for r in set_params(ros, "learner", policy_search_seconds=0.001))
+    assert all(r.successful for r in set_params(ros, "learner", policy_search_seconds=1e-9))
     assert ros.call(Retrain, f"{NS}/learner/retrain", req).accepted
     status.wait_for(1, timeout=120, where=lambda m: m.session == 3 and m.phase == "warm_start_trial")
     third = status.wait_for(1, timeout=240, where=lambda m: m.phase == "operating" and m.session == 3)[-1]
@@ -180,7 +180,7 @@ def test_a_variance_trial_at_unchanged_noise_is_a_false_alarm_and_a_real_change_
                           r"[\d.]+ -> [\d.]+ \((.*)\)", learner.output())
     assert len(searches) == 2, searches  # session 1, then session 3
     assert int(searches[0][0]) >= 1 and "budget" not in searches[0][2]
-    assert searches[1] == ("0", "1", "wall-time budget of 0.001 s spent"), searches
+    assert searches[1] == ("0", "1", "wall-time budget of 1e-09 s spent"), searches
     assert learner.stop() == 0 and ctrl.stop() == 0
 
 
