@@ -63,7 +63,8 @@ def policy_input_variance(scn: Scenario, sigma_pi: float) -> np.ndarray | None:
     None (``learning.policy_input_noise: model``): the GP model's sn²/2, as the PILCO toolbox.
     That noise also holds what input noise does to the targets, so at σ = 0.04 the cart-pole
     model's θ̇ noise implied 0.13 on the controller's input. ``sigma_pi``: σ_ε,π² on every
-    state, the variance A-PILCO measured in its variance trial (Eq. (7-5)).
+    state: the scenario's σ_ε,π, or after a variance trial the σ̂ A-PILCO measured (Eq. (7-5)).
+    Offline at σ = 0.04 neither choice gave better relearned policies (``docs/results.md``).
     """
     if scn.learning.policy_input_noise == "model":
         return None

@@ -67,7 +67,7 @@ learning:                     # Algorithm 3.1
                               # (0.0: none); bounds how long an online plant waits for the learner
   policy_input_noise: model   # measurement noise on the controller's input in the rollout: model
                               # (the GP's sn^2/2, as the PILCO toolbox) or sigma_pi (sigma_eps,pi^2
-                              # on every state: the variance A-PILCO measured, Eq. (7-5))
+                              # on every state: controller.noise_std, or sigma_hat after a variance trial)
   max_pseudo_inputs: 300      # switch to the sparse GP above this many points (section 3-5-3)
   pseudo_input_iters: 0       # FITC: 0 = pseudo-inputs are a random subset of the data;
                               # > 0 = that many likelihood iterations moving them (slow)
