@@ -63,8 +63,8 @@ def test_propagate_with_vanishing_uncertainty_equals_point_prediction():
 
 
 def test_controller_input_noise_is_the_models_unless_given():
-    """``obs_var`` None is the model's sn²/2; more noise on the controller's input leaves the
-    state mean of a step's prediction to the controller and changes its spread."""
+    """``obs_var`` None is the model's sn²/2; a given one changes the step and the expected
+    return, in NumPy, in JAX and through the policy search's jitted objective."""
     rng = np.random.default_rng(5)
     scn, session, post = _cartpole_model(rng, noise=0.05)
     m, s = np.array([0.1, -0.2, 0.3, 0.5]), np.diag([0.02, 0.03, 0.04, 0.05])
@@ -171,8 +171,6 @@ def test_slightly_indefinite_covariances_are_shifted_to_psd():
 
 @pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="Linux memory-map accounting")
 def test_compiled_rollouts_are_released_when_memory_mappings_run_short():
-    from ros2_pilco.core import policy_search
-
     rng = np.random.default_rng(4)
     scn, session, post = _cartpole_model(rng)
     fg = policy_search.value_and_grad_fn(session.policy.params, session.spec)
