@@ -5,8 +5,8 @@ One step maps the state distribution ``p(x_t) = N(m, s)`` to ``p(x_{t+1})``:
 1. augment the state with sin/cos of its angles (Appendix A-1);
 2. push the *measured* state (state plus observation noise, as the controller
    only sees measurements, Eq. (3-2)) through the controller (Section 3-3-1)
-   and the saturation (Section 3-3-2), giving the joint ``p(x_t, u_t)``
-   (Eq. (3-31));
+   and the saturation (Section 3-3-2), giving the joint ``p(x_t, u_t)`` of the
+   true state and the action (Eq. (3-31), :func:`state_action`);
 3. moment-match the GP dynamics at ``[features(x_t), u_t]`` (Section 3-2-1)
    and update ``m_{t+1} = m + E[Δ]``,
    ``s_{t+1} = s + cov[Δ] + cov[x, Δ] + cov[Δ, x]`` (Eq. (3-9)).
@@ -70,6 +70,32 @@ def observation_variance(model: GPPosterior) -> Array:
     return xp.exp(2.0 * model.log_sn) / 2.0
 
 
+def state_action(m: Array, s: Array, policy: controllers.ControllerParams, spec: RolloutSpec,
+                 noise: Array) -> tuple[Array, Array]:
+    """Joint Gaussian ``p(z_t, u_t)`` of the augmented *true* state and the saturated action
+    (Eq. (3-31)), for ``x_t ~ N(m, s)`` and a controller that sees ``y_t = x_t + eps``,
+    ``eps ~ N(0, diag(noise))`` (Eq. (3-2)).  Returns (mean [Dz+F], cov [Dz+F, Dz+F]).
+
+    The action moments come from the measured features.  Its covariance with the true
+    state is ``cov[z, y_f] C_pi C_sat`` (Eq. (3-65)) with ``C_pi = cov[y_f]^-1 cov[y_f, pi]``;
+    since the noise is independent of the state, ``cov[z, y_f]`` is the *noise-free*
+    ``cov[z, z_f]`` (exact for the plain states, for sin/cos features up to a factor
+    ``exp(-sigma^2/2)``), as in the PILCO toolbox's propagate.  Taking the noisy
+    covariance there instead would credit the action with tracking the noise as if it were
+    the state, and so predict too tight a closed loop under measurement noise.
+    """
+    xp = xp_of(m, s, *policy)
+    lay = spec.layout
+    fi = lay.feature_idx
+    mz, sz = augment(m, s, lay.angle_idx)  # Appendix A-1
+    _, szn = augment(m, s + xp.diag(noise), lay.angle_idx)  # the measured state
+    # controller on the measured features, then saturation (Eqs. (3-32), (3-54)-(3-66))
+    pi = controllers.moments(policy, mz[fi], szn[fi][:, fi])
+    u = saturation_moments(pi.mean, pi.cov, xp.asarray(spec.u_max))
+    q = sz[:, fi] @ (pi.io @ u.io)  # cov[z, u], Eq. (3-65)
+    return xp.concatenate([mz, u.mean]), _block(sz, q, u.cov, xp)
+
+
 def propagate(m: Array, s: Array, model: GPPosterior, policy: controllers.ControllerParams,
               spec: RolloutSpec, obs_var: Array | None = None) -> tuple[Array, Array]:
     """One step ``N(m, s) -> N(m_next, s_next)``; m: [D], s: [D, D].
@@ -81,18 +107,9 @@ def propagate(m: Array, s: Array, model: GPPosterior, policy: controllers.Contro
     noise = observation_variance(model) if obs_var is None else xp.asarray(obs_var)
     lay = spec.layout
     d, dz, f = lay.state_dim, lay.full_dim, spec.action_dim
-    fi = lay.feature_idx
-    # 1. true and measured augmented state (Appendix A-1)
-    mz, sz = augment(m, s, lay.angle_idx)
-    _, szn = augment(m, s + xp.diag(noise), lay.angle_idx)
-    # 2. controller on the measured features, then saturation (Eqs. (3-32), (3-54)-(3-66))
-    pi = controllers.moments(policy, mz[fi], szn[fi][:, fi])
-    u = saturation_moments(pi.mean, pi.cov, xp.asarray(spec.u_max))
-    q = szn[:, fi] @ (pi.io @ u.io)  # cov[z, u] = cov[z, features] C_pi C_sat, Eq. (3-65)
-    mj = xp.concatenate([mz, u.mean])  # joint p(z_t, u_t), Eq. (3-31)
-    sj = _block(sz, q, u.cov, xp)
-    # 3. GP moment matching at [features, u] and the state update (Eq. (3-9))
-    gi = np.concatenate([fi, dz + np.arange(f)])
+    mj, sj = state_action(m, s, policy, spec, noise)
+    # GP moment matching at [features, u] and the state update (Eq. (3-9))
+    gi = np.concatenate([lay.feature_idx, dz + np.arange(f)])
     delta = gp_moments(model, mj[gi], sj[gi][:, gi])
     c = sj[:d][:, gi] @ delta.io  # cov[x_t, Δ], Eq. (3-29)
     s_next = s + delta.cov + c + c.T

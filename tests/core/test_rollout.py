@@ -18,7 +18,9 @@ from ros2_pilco.core.gp import GPHyper, posterior, predict  # noqa: E402
 from ros2_pilco.core import policy_search  # noqa: E402
 from ros2_pilco.core.pilco import PilcoSession, policy_input_variance  # noqa: E402
 from ros2_pilco.core.policy_search import optimise_policy  # noqa: E402
-from ros2_pilco.core.rollout import expected_return, observation_variance, propagate, rollout  # noqa: E402
+from ros2_pilco.core.rollout import (  # noqa: E402
+    expected_return, observation_variance, propagate, rollout, state_action)
+from ros2_pilco.core.trig import augment_point  # noqa: E402
 from ros2_pilco.core.scenario import load_scenario  # noqa: E402
 
 
@@ -49,6 +51,39 @@ def test_propagate_numpy_and_jax_agree_and_are_valid_gaussians():
     np.testing.assert_allclose(s1, np.asarray(js1), rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(s1, s1.T)
     assert np.linalg.eigvalsh(s1).min() > 0
+
+
+def test_state_action_joint_matches_monte_carlo_under_measurement_noise():
+    """p(z_t, u_t) (Eq. (3-31)) against 2e5 samples of x ~ N(m, s), u = S(pi(x + eps)): the
+    action's covariance with the *true* state is what the controller's noisy view leaves of
+    it.  The noisy covariance in its place (the form before session 11) was ~2x too large
+    here, as the noise variance is comparable to the state's."""
+    rng = np.random.default_rng(3)
+    scn, session, _ = _cartpole_model(rng)
+    p = session.policy.params
+    params = controllers.RBFParams(p.centres, 2.0 * rng.standard_normal(p.weights.shape), np.zeros_like(p.log_ell))
+    policy = dataclasses.replace(session.policy, params=params)
+    m = np.array([0.1, -0.2, 0.3, 2.8])
+    s = 0.05 * (np.diag([0.02, 0.03, 0.04, 0.05]) + 0.005)
+    noise = np.full(4, 0.004)
+    mj, sj = state_action(m, s, params, session.spec, noise)
+    n = 200_000
+    x = rng.multivariate_normal(m, s, n)
+    u = policy.action(x + rng.standard_normal(x.shape) * np.sqrt(noise))
+    samples = np.column_stack([augment_point(x, session.layout.angle_idx), u])
+    dz = session.layout.full_dim
+    mc_cov = np.cov(samples.T)
+    np.testing.assert_allclose(mj[dz:], samples[:, dz:].mean(0), rtol=0.01)
+    # the action variance carries the Gaussian approximation of the sin/cos features (Eq. (A-13))
+    np.testing.assert_allclose(sj[dz:, dz:], mc_cov[dz:, dz:], rtol=0.2)
+    cross, mc_cross = sj[:dz, dz], mc_cov[:dz, dz]
+    se = np.sqrt(np.diag(mc_cov)[:dz] * mc_cov[dz, dz] / n)
+    # exact (Stein's lemma) for the plain states; the angle and its sin/cos carry Eq. (A-13)'s approximation
+    plain = [i for i in range(scn.state_dim) if i not in session.layout.angle_idx]
+    tol = np.full(dz, 0.15 * np.abs(mc_cross).max())
+    tol[plain] = 4 * se[plain] + 0.05 * np.abs(mc_cross).max()
+    assert np.all(np.abs(cross - mc_cross) < tol), (cross, mc_cross)
+    np.testing.assert_allclose(sj[:dz, :dz], mc_cov[:dz, :dz], rtol=0.05, atol=1e-5)
 
 
 def test_propagate_with_vanishing_uncertainty_equals_point_prediction():
