@@ -265,7 +265,7 @@ def summary_header(name: str, quick: bool, seeds: Sequence[int], scn: Scenario, 
 
 
 # Tiny learning budgets of the --quick variants (seconds per learning run, not a good policy).
-QUICK_LEARNING = {"learning.max_trials": 1, "learning.policy_iters": 20, "learning.gp_train_iters": 50,
+QUICK_LEARNING = {"learning.max_trials": 1, "learning.policy_iters": 50, "learning.gp_train_iters": 50,
                   "learning.gp_restarts": 0}
 
 

@@ -25,12 +25,19 @@ def _compile_cache(tmp_path_factory):
     mp.undo()
 
 
+QUICK_NOISE = ["--quick", "--eval-trials", "60"]  # see noise_dir
+
+
 @pytest.fixture(scope="module")
 def noise_dir(tmp_path_factory):
-    """The four quick noise studies in one directory (they share the learned controllers)."""
+    """The four quick noise studies in one directory (they share the learned controllers).
+
+    60 evaluation trials, not the quick default of 10: at sigma 0.01 -> 0.1 the quick
+    second-order controller's cost rises by about 1 with a per-trial spread of 2-4, which
+    10 paired trials cannot resolve."""
     out = tmp_path_factory.mktemp("noise")
     for name in ("noise-variance", "noise-skewness", "noise-kurtosis", "noise-extremes"):
-        assert cli_main(["experiment", name, "--quick", "--out", str(out)]) == 0
+        assert cli_main(["experiment", name, *QUICK_NOISE, "--out", str(out)]) == 0
     return out
 
 
@@ -84,7 +91,7 @@ def test_noise_kurtosis_and_extremes(noise_dir):
 
 def test_rerun_resumes_from_the_cache(noise_dir, capsys):
     before = json.loads((noise_dir / "noise-variance.json").read_text())
-    assert cli_main(["experiment", "noise-variance", "--quick", "--out", str(noise_dir)]) == 0
+    assert cli_main(["experiment", "noise-variance", *QUICK_NOISE, "--out", str(noise_dir)]) == 0
     after = json.loads((noise_dir / "noise-variance.json").read_text())
     assert after["cache"]["invocation"] == before["cache"]["invocation"] + 1
     assert after["cache"]["computed"] == 0 and after["cache"]["reused"] == before["cache"]["computed"] > 0
@@ -126,7 +133,7 @@ def test_report_shows_every_figure_and_the_thesis_numbers(noise_dir, tmp_path):
     for name in pngs:
         assert f"{name})" in text and f"{name}'" in page
     assert "| thesis |" in text and "6.92" in text and "7.44" in text and "<th>thesis</th>" in page
-    assert "eval_trials: 10" in text and "second_order" in text
+    assert "eval_trials: 60" in text and "second_order" in text  # the settings the studies ran with
 
 
 def test_report_rejects_a_missing_directory(tmp_path, capsys):
@@ -172,7 +179,7 @@ def test_trend_slope_and_its_standard_error():
 
 @pytest.mark.slow
 def test_apilco_vs_pilco_reuses_the_noise_policy(noise_dir):
-    assert cli_main(["experiment", "apilco-vs-pilco", "--quick", "--out", str(noise_dir)]) == 0
+    assert cli_main(["experiment", "apilco-vs-pilco", *QUICK_NOISE, "--out", str(noise_dir)]) == 0
     s, rows = _load(noise_dir, "apilco-vs-pilco")
     assert s["policies_learned"] == 0  # the sigma_pi = 0.01 controller of the noise studies
     v, _ = _load(noise_dir, "noise-variance")
