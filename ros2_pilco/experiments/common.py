@@ -264,7 +264,9 @@ def summary_header(name: str, quick: bool, seeds: Sequence[int], scn: Scenario, 
             "versions": versions(), "settings": scn.to_dict()}
 
 
-# Tiny learning budgets of the --quick variants (seconds per learning run, not a good policy).
+# Small learning budgets of the --quick variants (seconds per learning run). 50 policy-search
+# iterations: with 20, the quick second-order GP controller did not control (cost 28.5 of 40,
+# unaffected by noise), which leaves the quick noise studies nothing to measure.
 QUICK_LEARNING = {"learning.max_trials": 1, "learning.policy_iters": 50, "learning.gp_train_iters": 50,
                   "learning.gp_restarts": 0}
 
