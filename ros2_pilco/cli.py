@@ -27,9 +27,16 @@ def cmd_learn(args: argparse.Namespace) -> int:
 
     scn = _scenario(args)
     out = Path(args.out)
-    print(f"learning {scn.name}: seed {args.seed}, {args.trials if args.trials is not None else scn.learning.max_trials}"
+    print(f"{'resuming' if args.resume else 'learning'} {scn.name}: seed {args.seed}, "
+          f"{args.trials if args.trials is not None else scn.learning.max_trials}"
           f" trials of {scn.horizon * scn.dt:.1f} s, {scn.controller.type} controller, output in {out}", flush=True)
-    summary = run_learning(scn, seed=args.seed, trials=args.trials, out=out, progress=lambda s: print(s, flush=True))
+    try:
+        summary = run_learning(scn, seed=args.seed, trials=args.trials, out=out, resume=args.resume,
+                               progress=lambda s: print(s, flush=True))
+    except KeyboardInterrupt:
+        print(f"interrupted: the trials so far are in {out}; continue with the same command and --resume",
+              file=sys.stderr, flush=True)
+        raise
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     learning_curve(summary["trials"], out / "learning_curve.png", f"{scn.name}, seed {args.seed}")
     print(f"solved: {summary['solved']} (first at trial {summary['first_solved_trial']}), best cost "
@@ -153,11 +160,17 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("learn", help="run the PILCO loop offline in simulation",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
                         description="Random trial(s), then train model / optimise policy / apply it, per trial. "
-                                    "Writes summary.json, dataset.npz, model.npz, policy.npz, learning_curve.png.")
+                                    "Writes summary.json, dataset.npz, model.npz, policy.npz, learning_curve.png, "
+                                    "and trials.jsonl (one record per trial, so --resume can continue the run).")
     scenario_args(sp)
     sp.add_argument("--seed", type=int, default=0, help="seed of every random draw of the run")
     sp.add_argument("--trials", type=int, default=None, help="learning iterations (default: the scenario's max_trials)")
     sp.add_argument("--out", default="runs/learn", help="output directory")
+    sp.add_argument("--resume", action="store_true",
+                    help="continue the run in --out (after a crash or Ctrl-C, or to add trials) from its "
+                         "trials.jsonl, dataset.npz, policy.npz and model.npz; needs the run's scenario and seed, "
+                         "--trials counts all learning iterations, the ones done included. The continuation "
+                         "draws new random numbers, so it is not bit-identical to an uninterrupted run")
     sp.set_defaults(func=cmd_learn)
 
     sp = sub.add_parser("adapt", help="A-PILCO offline: learn, operate under a noise schedule, detect, relearn",

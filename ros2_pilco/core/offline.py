@@ -1,14 +1,16 @@
 """The PILCO loop (Algorithm 3.1) run offline against a simulated plant.
 
 random trial(s) -> [train model -> optimise policy -> apply policy -> add data]*
-Writes the dataset, model and policy artefacts as it goes (so a crash loses at
-most the current iteration) and returns a JSON-ready summary. The pieces
+Writes the dataset, model and policy artefacts and a journal of trial records
+(``trials.jsonl``) as it goes, so a crash loses at most the current iteration and
+``learn(..., resume=True)`` continues the run; returns a JSON-ready summary. The pieces
 (:class:`SimulatedSystem`, :class:`TrialLog`, :func:`initial_trials`,
 :func:`learning_iterations`) are reused by the A-PILCO experiment.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from pathlib import Path
@@ -17,7 +19,8 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from ros2_pilco import __version__
-from ros2_pilco.core.persistence import save_artifact, save_dataset
+from ros2_pilco.core.gp import GPHyper, GPPosterior
+from ros2_pilco.core.persistence import ArtifactError, Journal, load_artifact, load_dataset, save_artifact, save_dataset
 from ros2_pilco.core.pilco import PilcoSession, Verdict, handover_index, judge_relearned, measurement_noise
 from ros2_pilco.core.plants import make_plant, rollout_trial
 from ros2_pilco.core.policy import Policy
@@ -26,6 +29,9 @@ from ros2_pilco.core.scenario import Scenario
 log = logging.getLogger(__name__)
 
 PolicyFn = Callable[[np.ndarray, float], np.ndarray]
+TRIAL_JOURNAL = "trials.jsonl"  # one record per trial, appended after the trial's artefacts
+# settings a resumed run may change: how long it goes on, not what it learns
+RESUMABLE_CHANGES = (("learning", "max_trials"), ("learning", "stop_when_solved"))
 
 
 class SimulatedSystem:
@@ -56,15 +62,43 @@ class SimulatedSystem:
 
 
 class TrialLog:
-    """Per-trial records, one progress line each, artefacts saved after every trial."""
+    """Per-trial records, one progress line each, artefacts saved after every trial.
 
-    def __init__(self, progress: Callable[[str], None], out: Path | None, meta: dict[str, Any]) -> None:
+    With ``journal`` (the journal's header meta; needs ``out``) each record is also appended
+    to ``out/trials.jsonl`` after the artefacts, so the journal never names a trial the
+    dataset lacks. A new log replaces an old journal (as it replaces the artefacts);
+    :meth:`resumed` continues one.
+    """
+
+    def __init__(self, progress: Callable[[str], None], out: Path | None, meta: dict[str, Any],
+                 journal: dict[str, Any] | None = None) -> None:
         self.records: list[dict[str, Any]] = []
         self.progress = progress
         self.out = out
         self.meta = meta
+        self.journal: Journal | None = None
+        self._t0 = time.perf_counter()  # elapsed_seconds of each record counts from here (+ earlier runs)
+        self._elapsed_before = 0.0
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)
+            if journal is not None:
+                (out / TRIAL_JOURNAL).unlink(missing_ok=True)
+                self.journal = Journal(out / TRIAL_JOURNAL, journal)
+
+    @classmethod
+    def resumed(cls, progress: Callable[[str], None], out: Path, journal: Journal,
+                records: list[dict[str, Any]]) -> TrialLog:
+        """A log continuing ``journal`` (whose complete ``records`` are given)."""
+        meta = journal.header["meta"]
+        log_ = cls(progress, out, {"scenario": meta.get("scenario"), "seed": meta.get("seed")})
+        log_.journal, log_.records = journal, list(records)
+        log_._elapsed_before = float(records[-1].get("elapsed_seconds", 0.0)) if records else 0.0
+        return log_
+
+    @property
+    def elapsed(self) -> float:
+        """Wall seconds of the run so far, earlier (resumed) invocations included."""
+        return self._elapsed_before + time.perf_counter() - self._t0
 
     def record(self, session: PilcoSession, kind: str, traj: dict[str, np.ndarray], model: dict | None = None,
                policy: dict | None = None, **extra: Any) -> dict[str, Any]:
@@ -80,16 +114,19 @@ class TrialLog:
                        policy_restarts=policy.get("restarts", 0))
         if model is not None:
             rec.update(gp_points=model["points"])
+        rec["elapsed_seconds"] = self.elapsed
         self.records.append(rec)
+        if self.out is not None:  # saved before the progress line: a printed trial is on disk
+            save_dataset(self.out / "dataset.npz", session.dataset, self.meta)
+            save_policy_and_model(session, self.out, rec["trial"])
+        if self.journal is not None:
+            self.journal.append(rec)
         pred = f"  predicted {rec['predicted_cost']:7.3f}" if "predicted_cost" in rec else ""
         if rec.get("policy_restarts"):
             pred += f" (after {rec['policy_restarts']} restart(s))"
         self.progress(f"trial {rec['trial']:2d} [{kind:6s}] data {rec['data_points']:4d}  "
                       f"model {rec['model_seconds']:6.1f} s  policy {rec['policy_seconds']:6.1f} s  "
                       f"cost {cost:7.3f}{pred}  solved {'yes' if solved else 'no'}")
-        if self.out is not None:
-            save_dataset(self.out / "dataset.npz", session.dataset, self.meta)
-            save_policy_and_model(session, self.out, rec["trial"])
         return rec
 
 
@@ -99,6 +136,12 @@ def save_policy_and_model(session: PilcoSession, out: Path, trial: int) -> None:
     if session.model is not None:
         arrays, meta = session.model_arrays()
         save_artifact(out / "model.npz", "gp_model", arrays, dict(meta, trial=trial))
+
+
+def load_model(path: Path) -> GPPosterior:
+    """The GP model of a ``gp_model`` artefact (as :func:`save_policy_and_model` writes it)."""
+    a, _ = load_artifact(path, "gp_model")
+    return GPPosterior(a["X"], a["beta"], a.get("iK"), a["log_ell"], a["log_sf"], a["log_sn"])
 
 
 def initial_trials(session: PilcoSession, system: SimulatedSystem, log_: TrialLog, *, random: int,
@@ -184,26 +227,100 @@ def summarise(scn: Scenario, seed: int, records: list[dict[str, Any]], wall: flo
 
 
 def learn(scn: Scenario, *, seed: int, trials: int | None = None, out: Path | None = None,
-          progress: Callable[[str], None] = lambda s: None,
-          system_cls: type[SimulatedSystem] = SimulatedSystem) -> tuple[PilcoSession, SimulatedSystem, TrialLog]:
+          progress: Callable[[str], None] = lambda s: None, system_cls: type[SimulatedSystem] = SimulatedSystem,
+          resume: bool = False) -> tuple[PilcoSession, SimulatedSystem, TrialLog]:
     """Algorithm 3.1 for ``trials`` learning iterations (default: the scenario's max_trials),
-    seeded from ``seed``; returns the session, the simulated system and the trial log."""
-    rng = np.random.default_rng(seed)
-    session = PilcoSession(scn, rng=rng)
-    system = system_cls(scn, np.random.default_rng(rng.integers(2**63)))
-    log_ = TrialLog(progress, out, {"scenario": scn.name, "seed": seed})
-    initial_trials(session, system, log_, random=scn.learning.initial_random_trials)
-    learning_iterations(session, system, log_, scn.learning.max_trials if trials is None else int(trials),
+    seeded from ``seed``; returns the session, the simulated system and the trial log.
+
+    ``resume``: continue the run journalled in ``out`` (:func:`resume_run`) up to ``trials``
+    learning iterations in all.
+    """
+    n_iter = scn.learning.max_trials if trials is None else int(trials)
+    if resume:
+        if out is None:
+            raise ValueError("resume needs the output directory of the run to continue")
+        session, system, log_ = resume_run(scn, seed, out, progress, system_cls)
+    else:
+        rng = np.random.default_rng(seed)
+        session = PilcoSession(scn, rng=rng)
+        system = system_cls(scn, np.random.default_rng(rng.integers(2**63)))
+        log_ = TrialLog(progress, out, {"scenario": scn.name, "seed": seed},
+                        journal={"scenario": scn.name, "seed": seed, "settings": scn.to_dict()})
+    done = [r for r in log_.records if r["kind"] == "policy"]
+    missing_random = scn.learning.initial_random_trials - sum(r["kind"] == "random" for r in log_.records)
+    initial_trials(session, system, log_, random=max(0, missing_random) if not done else 0)
+    if scn.learning.stop_when_solved and any(r["solved"] for r in done):
+        n_iter = len(done)
+    learning_iterations(session, system, log_, max(0, n_iter - len(done)),
                         stop_when_solved=scn.learning.stop_when_solved)
     return session, system, log_
 
 
+def resume_run(scn: Scenario, seed: int, out: Path, progress: Callable[[str], None] = lambda s: None,
+               system_cls: type[SimulatedSystem] = SimulatedSystem) -> tuple[PilcoSession, SimulatedSystem, TrialLog]:
+    """Session, system and log of the run journalled in ``out``, ready to go on learning.
+
+    The journal's trials are replayed from ``dataset.npz`` (a trial saved there but not yet
+    journalled, from a crash between the two, is dropped); the policy is ``policy.npz`` and the
+    GP hyper-parameters, the warm start of the next training, come from ``model.npz``. The
+    scenario (but for ``max_trials`` and ``stop_when_solved``) and the seed must be the run's.
+    The continuation draws new random numbers (seeded from ``seed`` and the trial count), so it
+    is not bit-identical to an uninterrupted run.
+    """
+    path = out / TRIAL_JOURNAL
+    if not path.exists():
+        raise FileNotFoundError(f"nothing to resume in {out}: no {TRIAL_JOURNAL} (start the run without resume)")
+    journal = Journal(path)
+    meta, records = journal.header["meta"], journal.replay()
+    if meta.get("seed") != seed:
+        raise ValueError(f"{path}: the run used seed {meta.get('seed')}, not {seed}")
+    changed = changed_settings(meta.get("settings", {}), json.loads(json.dumps(scn.to_dict())))
+    if changed:
+        raise ValueError(f"{path}: the run used other settings for {', '.join(changed)}; resume it with its own "
+                         f"scenario (only {', '.join('.'.join(k) for k in RESUMABLE_CHANGES)} may change)")
+    dataset, _ = load_dataset(out / "dataset.npz") if records else (None, None)
+    ids = list(dataset.trial_ids) if dataset is not None else []
+    if len(ids) < len(records):
+        raise ArtifactError(f"{out / 'dataset.npz'}: holds {len(ids)} trials, the journal {len(records)}")
+    if len(ids) > len(records):
+        log.warning("%s: dropping %d trial(s) saved after the last journal record", out, len(ids) - len(records))
+    rng = np.random.default_rng([seed, len(records)])
+    policy = Policy.from_arrays(*load_artifact(out / "policy.npz", "policy")) if records else None
+    session = PilcoSession(scn, rng=rng, policy=policy)
+    for rec, tid in zip(records, ids):
+        tr = dataset.trial(tid)
+        session.add_trial(np.vstack([tr.y_prev, tr.y_next[-1:]]), tr.u, rec["kind"])
+    if (out / "model.npz").exists() and records:
+        m = load_model(out / "model.npz")
+        session.hyper = GPHyper(m.log_ell, m.log_sf, m.log_sn)
+    system = system_cls(scn, np.random.default_rng([seed, len(records), 1]))
+    system.clock = session.dataset.n * scn.dt
+    log_ = TrialLog.resumed(progress, out, journal, records)
+    progress(f"resuming {out}: {len(records)} trials done, data {session.dataset.n}")
+    return session, system, log_
+
+
+def changed_settings(before: dict[str, Any], now: dict[str, Any]) -> list[str]:
+    """Dotted keys whose value differs between two scenario dicts, except RESUMABLE_CHANGES
+    and the free-text description."""
+    out = []
+    for key in sorted(set(before) | set(now)):
+        a, b = before.get(key), now.get(key)
+        if key == "description":
+            continue
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += [f"{key}.{k}" for k in changed_settings(a, b) if (key, k) not in RESUMABLE_CHANGES]
+        elif a != b:
+            out.append(key)
+    return out
+
+
 def run_learning(scn: Scenario, *, seed: int, trials: int | None = None, out: Path | None = None,
-                 progress: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
-    """Run Algorithm 3.1 (:func:`learn`) and summarise it for ``summary.json``."""
-    start = time.perf_counter()
-    _, _, log_ = learn(scn, seed=seed, trials=trials, out=out, progress=progress)
-    return summarise(scn, seed, log_.records, time.perf_counter() - start)
+                 progress: Callable[[str], None] = lambda s: None, resume: bool = False) -> dict[str, Any]:
+    """Run Algorithm 3.1 (:func:`learn`) and summarise it for ``summary.json``; the wall time
+    includes the earlier invocations of a resumed run."""
+    _, _, log_ = learn(scn, seed=seed, trials=trials, out=out, progress=progress, resume=resume)
+    return summarise(scn, seed, log_.records, log_.elapsed)
 
 
 def versions() -> dict[str, str]:

@@ -180,8 +180,7 @@ def cached_learning(root: Path, label: str, scn: Scenario, seed: int, progress: 
     if done.exists():
         info = json.loads(done.read_text())
         pa, pm = load_artifact(d / "policy.npz", "policy")
-        ma, _ = load_artifact(d / "model.npz", "gp_model")
-        model = GPPosterior(ma["X"], ma["beta"], ma.get("iK"), ma["log_ell"], ma["log_sf"], ma["log_sn"])
+        model = offline.load_model(d / "model.npz")
         hyper = GPHyper(*(np.asarray(info["hyper"][k]) for k in GPHyper._fields))
         progress(f"[{tag}] reusing the cached policy and model")
         return Learned(tag, Policy.from_arrays(pa, pm), model, hyper, info["records"],

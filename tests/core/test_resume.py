@@ -1,0 +1,111 @@
+"""`ros2-pilco learn --resume`: an interrupted offline run continues from its journal and artefacts."""
+
+import json
+
+import numpy as np
+import pytest
+
+from ros2_pilco.cli import main as cli_main
+from ros2_pilco.core.offline import TRIAL_JOURNAL, run_learning
+from ros2_pilco.core.persistence import Journal, load_dataset, save_dataset
+from ros2_pilco.core.scenario import load_scenario
+
+# a cheap second-order run: 40-step trials, short GP and policy optimisation
+FAST = ["learning.policy_iters=5", "learning.gp_train_iters=20", "learning.gp_restarts=0"]
+
+
+def fast_scenario(*extra: str):
+    return load_scenario("second_order").with_overrides(dict(kv.split("=", 1) for kv in (*FAST, *extra)))
+
+
+def learn_args(out, *extra: str) -> list[str]:
+    args = ["learn", "--scenario", "second_order", "--seed", "4", "--out", str(out)]
+    for kv in FAST:
+        args += ["--set", kv]
+    return args + list(extra)
+
+
+def interrupt_after(n_lines: int):
+    """A progress callback that raises KeyboardInterrupt on its n-th trial line (as Ctrl-C would)."""
+    seen = []
+
+    def progress(line: str) -> None:
+        if line.startswith("trial"):
+            seen.append(line)
+            if len(seen) == n_lines:
+                raise KeyboardInterrupt
+
+    return progress
+
+
+def test_an_interrupted_run_resumes_where_it_stopped_and_keeps_its_trials(tmp_path, capsys):
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):  # stopped right after trial 1 was recorded
+        run_learning(fast_scenario(), seed=4, trials=3, out=out, progress=interrupt_after(2))
+    before = Journal(out / TRIAL_JOURNAL).replay()
+    assert [r["trial"] for r in before] == [0, 1] and [r["kind"] for r in before] == ["random", "policy"]
+    assert not (out / "summary.json").exists()
+
+    assert cli_main(learn_args(out, "--trials", "3", "--resume")) == 0
+    printed = capsys.readouterr().out
+    assert "2 trials done, data 80" in printed
+    assert printed.count("[policy]") == 2  # only the two missing policy trials ran
+    summary = json.loads((out / "summary.json").read_text())
+    assert [r["trial"] for r in summary["trials"]] == [0, 1, 2, 3]
+    assert summary["trials"][:2] == before  # the earlier records are kept as they were
+    assert summary["wall_seconds"] >= before[-1]["elapsed_seconds"]
+    data, _ = load_dataset(out / "dataset.npz")
+    assert data.num_trials == 4 and data.n == 4 * 40
+    assert len(Journal(out / TRIAL_JOURNAL).replay()) == 4
+    # the resumed session learned from all the data: the run still reaches the target
+    assert summary["costs"][-1] < summary["costs"][0] / 2
+
+
+def test_resume_adds_trials_to_a_finished_run_and_runs_none_when_it_is_complete(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert cli_main(learn_args(out, "--trials", "1")) == 0
+    assert cli_main(learn_args(out, "--trials", "1", "--resume")) == 0  # complete: nothing to run
+    assert capsys.readouterr().out.count("[policy]") == 1
+    assert len(json.loads((out / "summary.json").read_text())["trials"]) == 2
+    assert cli_main(learn_args(out, "--trials", "2", "--resume")) == 0
+    assert capsys.readouterr().out.count("[policy]") == 1
+    assert [r["kind"] for r in json.loads((out / "summary.json").read_text())["trials"]] == ["random", "policy",
+                                                                                              "policy"]
+
+
+def test_a_new_run_in_the_same_directory_replaces_the_journal(tmp_path):
+    out = tmp_path / "run"
+    run_learning(fast_scenario(), seed=4, trials=2, out=out)
+    run_learning(fast_scenario(), seed=4, trials=1, out=out)
+    assert [r["trial"] for r in Journal(out / TRIAL_JOURNAL).replay()] == [0, 1]
+
+
+def test_a_trial_saved_but_not_journalled_is_dropped_on_resume(tmp_path, caplog):
+    out = tmp_path / "run"
+    run_learning(fast_scenario(), seed=4, trials=1, out=out)
+    # a crash between saving the dataset and appending the journal record leaves an extra trial
+    data, meta = load_dataset(out / "dataset.npz")
+    data.add_trial(np.full((41, 2), 7.0), np.zeros((40, 1)))
+    save_dataset(out / "dataset.npz", data, meta)
+    summary = run_learning(fast_scenario(), seed=4, trials=2, out=out, resume=True)
+    assert "dropping 1 trial(s)" in caplog.text
+    assert len(summary["trials"]) == 3
+    data, _ = load_dataset(out / "dataset.npz")
+    assert data.num_trials == 3 and not np.any(data.transitions().y_prev == 7.0)
+
+
+def test_resume_rejects_another_seed_other_settings_and_a_directory_without_a_journal(tmp_path, capsys):
+    out = tmp_path / "run"
+    run_learning(fast_scenario(), seed=4, trials=1, out=out)
+    args = learn_args(out, "--trials", "2", "--resume")
+    assert cli_main([*args[:4], "5", *args[5:]]) == 2
+    assert "seed 4, not 5" in capsys.readouterr().err
+    assert cli_main([*args, "--set", "horizon=30"]) == 2
+    assert "horizon" in capsys.readouterr().err
+    assert cli_main([*args, "--set", "learning.policy_iters=6"]) == 2
+    assert "learning.policy_iters" in capsys.readouterr().err
+    # how long the run goes on may change
+    assert cli_main([*args, "--set", "learning.stop_when_solved=true"]) == 0
+    capsys.readouterr()
+    assert cli_main(learn_args(tmp_path / "empty", "--resume")) == 2
+    assert "nothing to resume" in capsys.readouterr().err
