@@ -20,7 +20,7 @@ import numpy as np
 
 from ros2_pilco import __version__
 from ros2_pilco.core.gp import GPHyper, GPPosterior
-from ros2_pilco.core.persistence import ArtifactError, Journal, load_artifact, load_dataset, save_artifact, save_dataset
+from ros2_pilco.core.persistence import ArtifactError, DirectoryLock, Journal, load_artifact, load_dataset, save_artifact, save_dataset
 from ros2_pilco.core.pilco import PilcoSession, Verdict, handover_index, judge_relearned, measurement_noise
 from ros2_pilco.core.plants import make_plant, rollout_trial
 from ros2_pilco.core.policy import Policy
@@ -235,10 +235,19 @@ def learn(scn: Scenario, *, seed: int, trials: int | None = None, out: Path | No
     ``resume``: continue the run journalled in ``out`` (:func:`resume_run`) up to ``trials``
     learning iterations in all.
     """
+    if out is None:
+        if resume:
+            raise ValueError("resume needs the output directory of the run to continue")
+        return _learn(scn, seed, trials, out, progress, system_cls, resume)
+    with DirectoryLock(out):  # one writer per run directory
+        return _learn(scn, seed, trials, out, progress, system_cls, resume)
+
+
+def _learn(scn: Scenario, seed: int, trials: int | None, out: Path | None, progress: Callable[[str], None],
+           system_cls: type[SimulatedSystem], resume: bool) -> tuple[PilcoSession, SimulatedSystem, TrialLog]:
     n_iter = scn.learning.max_trials if trials is None else int(trials)
     if resume:
-        if out is None:
-            raise ValueError("resume needs the output directory of the run to continue")
+        assert out is not None
         session, system, log_ = resume_run(scn, seed, out, progress, system_cls)
     else:
         rng = np.random.default_rng(seed)

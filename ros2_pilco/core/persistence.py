@@ -19,6 +19,9 @@ and finiteness of float arrays.
 flushed and fsync'd before returning. A record counts only once its newline and matching
 CRC are on disk, so a crash mid-write leaves at most one torn last line, which
 :meth:`Journal.replay` skips (and reopening for appends truncates).
+
+A directory's single writer (``ros2-pilco learn``, the learner node) holds a
+:class:`DirectoryLock` on it, so a second one fails at once instead of interleaving records.
 """
 
 from __future__ import annotations
@@ -36,6 +39,11 @@ import numpy as np
 
 from ros2_pilco import __version__
 from ros2_pilco.core.dataset import Dataset, Transitions
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX: no locking
+    fcntl = None  # type: ignore[assignment]
 
 _log = logging.getLogger(__name__)
 
@@ -195,6 +203,50 @@ def load_dataset(path: str | Path) -> tuple[Dataset, dict[str, Any]]:
     if (ds.state_dim, ds.control_dim) != (meta.get("state_dim"), meta.get("control_dim")):
         raise ArtifactError(f"{path}: array shapes disagree with meta state_dim/control_dim")
     return ds, meta
+
+
+class DirectoryLock:
+    """Exclusive lock on a directory for its one writer (``<dir>/.lock``, ``flock``).
+
+    Taken at construction (``DirectoryLock(path)``, or as a context manager); raises
+    :class:`ArtifactError` naming the holder's pid if another process (or another lock in
+    this one) holds it. The kernel drops it when the process ends, however it ends, so a
+    crashed writer never leaves the directory locked. A no-op where ``fcntl`` is missing.
+    """
+
+    def __init__(self, directory: str | Path) -> None:
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.path = self.directory / ".lock"
+        self._fd: int | None = None
+        if fcntl is None:  # pragma: no cover
+            return
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.read(fd, 64).decode("utf-8", "replace").strip() or "unknown"
+            os.close(fd)
+            raise ArtifactError(f"{self.directory} is in use by another writer (pid {holder}); "
+                                "wait for it to end, or use another directory") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._fd = fd
+
+    def release(self) -> None:
+        """Drop the lock (idempotent)."""
+        if self._fd is not None:
+            os.close(self._fd)  # closing the descriptor releases the flock
+            self._fd = None
+
+    def __enter__(self) -> DirectoryLock:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+    def __del__(self) -> None:
+        self.release()
 
 
 class Journal:

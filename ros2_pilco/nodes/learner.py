@@ -51,13 +51,13 @@ from ros2_pilco.core import residuals
 from ros2_pilco.core.dataset import Dataset
 from ros2_pilco.core.features import StateLayout
 from ros2_pilco.core.gp import GPPosterior
-from ros2_pilco.core.persistence import Journal, load_artifact, load_dataset, save_artifact, save_dataset
+from ros2_pilco.core.persistence import ArtifactError, DirectoryLock, Journal, load_artifact, load_dataset, save_artifact, save_dataset
 from ros2_pilco.core.pilco import PilcoSession, Verdict, handover_index, judge_relearned, model_arrays, with_sigma_pi
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario
 from ros2_pilco.core.tracker import estimate_sigma, noise_changed
 from ros2_pilco.nodes import conversions as conv
-from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, declare, declare_scenario
+from ros2_pilco.nodes.params import ParameterError, ParamSpec, ParamWatcher, declare, declare_scenario
 from ros2_pilco.nodes.runtime import run_node
 from ros2_pilco_msgs.msg import GPModel, LearnerStatus
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
@@ -218,6 +218,10 @@ class LearnerNode(Node):
         v = declare(self, self.specs)
         self.params = ParamWatcher(self, self.specs, v)
         self.data_dir = Path(os.path.expandvars(os.path.expanduser(v["data_dir"])))
+        try:
+            self.dir_lock = DirectoryLock(self.data_dir)  # one learner per data_dir
+        except ArtifactError as exc:
+            raise ParameterError(f"data_dir: {exc}") from None
         for sub in ("trials", "policies", "models"):
             (self.data_dir / sub).mkdir(parents=True, exist_ok=True)
         meta = {"scenario": scn.name, "state_dim": scn.state_dim, "control_dim": scn.control_dim, "dt": scn.dt,
@@ -225,7 +229,7 @@ class LearnerNode(Node):
         self.journal = Journal(self.data_dir / "journal.jsonl", meta)
         old = self.journal.header.get("meta", {})
         if any(old.get(k) != meta[k] for k in ("state_dim", "control_dim", "dt")):
-            raise ValueError(f"{self.data_dir} holds data of another system ({old}); use another data_dir")
+            raise ParameterError(f"data_dir: {self.data_dir} holds data of another system ({old}); use another one")
         self.resume = replay(self.journal.replay())
         self.samples = self.resume.samples
         self.jlock = threading.Lock()
@@ -725,6 +729,8 @@ class LearnerNode(Node):
             self.worker.join(timeout=30.0)
         with self.jlock:
             self._flush()
+        if self.worker is None or not self.worker.is_alive():
+            self.dir_lock.release()
         if self.worker is not None and self.worker.is_alive():
             # Exiting the interpreter under a thread that is inside XLA aborts the process;
             # everything recorded is already on disk, so leave at once with a clean code.

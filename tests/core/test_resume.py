@@ -1,13 +1,17 @@
 """`ros2-pilco learn --resume`: an interrupted offline run continues from its journal and artefacts."""
 
 import json
+import os
+import signal
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from ros2_pilco.cli import main as cli_main
 from ros2_pilco.core.offline import TRIAL_JOURNAL, run_learning
-from ros2_pilco.core.persistence import Journal, load_dataset, save_dataset
+from ros2_pilco.core.persistence import DirectoryLock, Journal, load_dataset, save_dataset
 from ros2_pilco.core.scenario import load_scenario
 
 # a cheap second-order run: 40-step trials, short GP and policy optimisation
@@ -109,3 +113,48 @@ def test_resume_rejects_another_seed_other_settings_and_a_directory_without_a_jo
     capsys.readouterr()
     assert cli_main(learn_args(tmp_path / "empty", "--resume")) == 2
     assert "nothing to resume" in capsys.readouterr().err
+
+
+def test_a_second_writer_on_the_same_directory_fails_at_once_and_a_dead_one_frees_it(tmp_path, capsys):
+    out = tmp_path / "run"
+    with DirectoryLock(out):
+        assert cli_main(learn_args(out, "--trials", "1")) == 2
+        err = capsys.readouterr().err
+        assert f"in use by another writer (pid {os.getpid()})" in err
+    assert not (out / TRIAL_JOURNAL).exists()  # the refused run wrote nothing
+    # a writer killed with SIGKILL leaves no stale lock
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from ros2_pilco.core.persistence import "
+                               "DirectoryLock; l = DirectoryLock(sys.argv[1]); print('locked', flush=True); "
+                               "time.sleep(60)", str(out)], stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "locked"
+    with pytest.raises(ValueError, match=f"pid {holder.pid}"):
+        DirectoryLock(out)
+    holder.kill()
+    holder.wait()
+    DirectoryLock(out).release()
+
+
+def test_ctrl_c_stops_learn_with_its_trials_on_disk_and_resume_finishes_the_run(tmp_path):
+    out = tmp_path / "run"
+    # SIGINT as a terminal delivers it: the child turns it back into KeyboardInterrupt, which
+    # Python does not do when it starts with SIGINT ignored (a shell's background job)
+    cmd = [sys.executable, "-c", "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+           "from ros2_pilco.cli import main; sys.exit(main(sys.argv[1:]))", *learn_args(out, "--trials", "5")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines = []
+    for line in proc.stdout:
+        lines.append(line)
+        if line.startswith("trial  2"):
+            proc.send_signal(signal.SIGINT)
+            break
+    rest, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "continue with the same command and --resume" in err
+    done = Journal(out / TRIAL_JOURNAL).replay()
+    assert 3 <= len(done) < 6 and not (out / "summary.json").exists()
+    assert all(f"trial {r['trial']:2d}" in "".join(lines) + rest for r in done)  # every printed trial is kept
+    resumed = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert [r["trial"] for r in summary["trials"]] == list(range(6))
+    assert summary["trials"][:len(done)] == done

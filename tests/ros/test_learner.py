@@ -32,6 +32,22 @@ def _journal_samples(path) -> list[dict]:
     return [r for r in Journal(path).replay() if r["type"] == "sample"]
 
 
+def test_a_second_learner_on_the_same_data_dir_exits_with_one_clear_line(ros, tmp_path):
+    data = tmp_path / "data"
+    first = start_node(ros, "learner", params={"data_dir": str(data), "auto_start": False})
+    wait_until(lambda: "no session yet" in first.output(), 60, "first learner up")
+    second = start_node(ros, "learner", "learner2", params={"data_dir": str(data), "auto_start": False})
+    wait_until(lambda: not second.alive(), 60, "second learner exits")
+    assert second.stop() == 2, second.output()
+    assert f"data_dir: {data} is in use by another writer (pid {first.proc.pid})" in second.output()
+    assert "Traceback" not in second.output()
+    assert first.alive() and first.stop() == 0, first.output()
+    # the lock went with the first learner: a new one starts on the data
+    third = start_node(ros, "learner", "learner3", params={"data_dir": str(data), "auto_start": False})
+    wait_until(lambda: "no session yet" in third.output(), 60, "third learner up")
+    assert third.stop() == 0, third.output()
+
+
 def test_recording_survives_kill_9_and_a_torn_line(ros, tmp_path):
     data = tmp_path / "data"
     plant = start_node(ros, "plant", params={"real_time_factor": 5.0})
