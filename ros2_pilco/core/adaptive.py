@@ -139,7 +139,8 @@ def run_adaptive(scn: Scenario, *, seed: int, schedule: str, learn_trials: int, 
                  f"{vt['sigma_hat_raw_fluctuation']:.4f}, true {vt['true_sigma']:.4f}); relearning")
         old = session
         old_policy = old.policy
-        session = PilcoSession(scn, rng=rng, sigma_pi=vt["sigma_hat"], policy=old.policy)
+        kept = old.dataset.select_trials(old.dataset.trial_ids) if scn.apilco.keep_data else None
+        session = PilcoSession(scn, rng=rng, sigma_pi=vt["sigma_hat"], policy=old.policy, dataset=kept)
         session.hyper = old.hyper  # warm start of the GP hyper-parameters
         events.append({"event": "relearn_start", "t": system.clock - t_op, "sigma_pi": session.sigma_pi})
         n_before = len(log_.records)

@@ -290,6 +290,7 @@ class APilcoSettings:
     warm_start_trials: int = 1  # initial trials with the old controller after a change
     confirm_trials: int = 2  # repetitions a relearned policy must pass before it counts (judge_relearned)
     false_alarm_tolerance: float = 0.2  # variance trial's sigma within this of sigma_pi: no relearning
+    keep_data: bool = False  # relearning model trained on the earlier sessions' trials too (Section 7-3)
 
     def __post_init__(self) -> None:
         check(self.window >= 2, "window", "must be >= 2 (chi^2 has N-1 degrees of freedom)")

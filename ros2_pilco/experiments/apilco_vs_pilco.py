@@ -28,6 +28,7 @@ from ros2_pilco.core.adaptive import variance_trial
 from ros2_pilco.core.backend import enable_jax_x64
 from ros2_pilco.core.noise import NoiseSchedule
 from ros2_pilco.core.offline import SimulatedSystem, TrialLog, initial_trials, relearning_iterations
+from ros2_pilco.core.dataset import Dataset
 from ros2_pilco.core.pilco import PilcoSession
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario
@@ -60,6 +61,16 @@ def _relearn(scn: Scenario, system: SimulatedSystem, session: PilcoSession, old:
     return log_.records
 
 
+def kept_data(base: Learned, scn: Scenario) -> Dataset | None:
+    """A copy of the base session's data for a relearning model (``apilco.keep_data``), else None."""
+    if not scn.apilco.keep_data:
+        return None
+    if base.dataset is None:
+        raise ValueError(f"apilco.keep_data: the cached controller {base.tag} has no dataset (cached before "
+                         "datasets were kept); delete its directory under policies/ to learn it again")
+    return base.dataset.select_trials(base.dataset.trial_ids)
+
+
 def apilco_point(base: Learned, scn: Scenario, sigma: float, seed: int, *, trials: int, iterations: int,
                  duration: float, progress: Progress) -> dict[str, Any]:
     """Variance trial at σ, relearn with σ_ε,π = σ̂ from the old policy, evaluate at σ."""
@@ -68,7 +79,7 @@ def apilco_point(base: Learned, scn: Scenario, sigma: float, seed: int, *, trial
     vt = variance_trial(base.session(scn, rng), system, duration)
     tag = f"[{NAME} sigma {sigma:g} seed {seed}]"
     progress(f"{tag} variance trial: sigma_hat = {vt['sigma_hat']:.4f}; relearning {iterations} iterations")
-    new = PilcoSession(scn, rng=rng, sigma_pi=vt["sigma_hat"], policy=base.policy)
+    new = PilcoSession(scn, rng=rng, sigma_pi=vt["sigma_hat"], policy=base.policy, dataset=kept_data(base, scn))
     new.hyper = base.hyper  # warm start of the GP hyper-parameters, as run_adaptive
     warm = scn.apilco.warm_start_trials
     random = max(0, scn.learning.initial_random_trials - warm)
@@ -141,7 +152,8 @@ def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario
                                                                             EVAL_SEED + seed)))
             rows.append(("fig7-6", "pilco", sigma, seed, pilco[-1]["mean"], ""))
             if sigma in apilco_sigmas:
-                relearn = f"it{iterations}/vt{duration:g}/w{scn.apilco.warm_start_trials}/c{scn.apilco.confirm_trials}"
+                relearn = (f"it{iterations}/vt{duration:g}/w{scn.apilco.warm_start_trials}/c{scn.apilco.confirm_trials}"
+                           + ("/keep" if scn.apilco.keep_data else ""))
                 apilco.append(cache.get(f"apilco/{key}/{relearn}", lambda: apilco_point(
                     base, scn, sigma, seed, trials=trials, iterations=iterations, duration=duration,
                     progress=progress)))

@@ -29,11 +29,12 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from ros2_pilco.core.cost import point_cost
+from ros2_pilco.core.dataset import Dataset
 from ros2_pilco.core.gp import GPHyper, GPPosterior
 from ros2_pilco.core.noise import NoiseSchedule
 from ros2_pilco.core import offline
 from ros2_pilco.core.offline import SimulatedSystem, save_policy_and_model, versions
-from ros2_pilco.core.persistence import load_artifact
+from ros2_pilco.core.persistence import load_artifact, load_dataset, save_dataset
 from ros2_pilco.core.pilco import PilcoSession, cost_spec, policy_input_variance, rollout_spec
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario
@@ -158,6 +159,7 @@ class Learned:
     records: list[dict[str, Any]]
     predicted: np.ndarray  # [H+1, D] predicted mean trajectory of the learned policy
     fresh: bool  # learned in this invocation (False: loaded from the cache)
+    dataset: Dataset | None = None  # the session's data (None: cached before datasets were kept)
 
     def session(self, scn: Scenario, rng: np.random.Generator) -> PilcoSession:
         """A session holding this policy and model (for variance trials and warm starts)."""
@@ -183,8 +185,9 @@ def cached_learning(root: Path, label: str, scn: Scenario, seed: int, progress: 
         model = offline.load_model(d / "model.npz")
         hyper = GPHyper(*(np.asarray(info["hyper"][k]) for k in GPHyper._fields))
         progress(f"[{tag}] reusing the cached policy and model")
+        data = load_dataset(d / "dataset.npz")[0] if (d / "dataset.npz").exists() else None
         return Learned(tag, Policy.from_arrays(pa, pm), model, hyper, info["records"],
-                       np.asarray(info["predicted_mean"]), fresh=False)
+                       np.asarray(info["predicted_mean"]), fresh=False, dataset=data)
     progress(f"[{tag}] learning: {scn.name}, {scn.controller.type} controller, sigma_pi "
              f"{scn.controller.noise_std}, noise std {scn.noise.std}, {scn.learning.max_trials} iterations")
     start = time.perf_counter()
@@ -192,11 +195,13 @@ def cached_learning(root: Path, label: str, scn: Scenario, seed: int, progress: 
     assert session.model is not None and session.hyper is not None
     d.mkdir(parents=True, exist_ok=True)
     save_policy_and_model(session, d, len(records) - 1)
+    save_dataset(d / "dataset.npz", session.dataset, {"tag": tag})
     pred = predicted_means(session.policy, session.model, scn)
     write_json(done, {"tag": tag, "seed": seed, "scenario": scn.to_dict(), "records": records,
                       "hyper": {k: np.asarray(v).tolist() for k, v in session.hyper._asdict().items()},
                       "predicted_mean": pred.tolist(), "wall_seconds": time.perf_counter() - start})
-    return Learned(tag, session.policy, session.model, session.hyper, records, pred, fresh=True)
+    return Learned(tag, session.policy, session.model, session.hyper, records, pred, fresh=True,
+                   dataset=session.dataset)
 
 
 # ------------------------------------------------------------------ evaluation

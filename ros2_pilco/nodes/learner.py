@@ -398,6 +398,12 @@ class LearnerNode(Node):
         done = [(*load_trial(self.data_dir / t["artifact"])[:2], t) for t in r.trials]
         self._run_session(r.session, r.config, start_policy, done, latest=self.policy if r.policies else None)
 
+    def _earlier_trials(self, session: int) -> list[tuple[np.ndarray, np.ndarray, dict[str, Any]]]:
+        """The trials (no variance trials) that sessions before ``session`` recorded, in order."""
+        records = self.journal.replay()  # complete lines only: the recorder may be appending
+        return [load_trial(self.data_dir / r["artifact"]) for r in records
+                if r.get("type") == "trial" and int(r.get("session", session)) < session and r.get("kind") != "variance"]
+
     def _run_session(self, session: int, cfg: dict[str, Any], start_policy: Policy | None,
                      done: list[tuple[np.ndarray, np.ndarray, dict[str, Any]]], latest: Policy | None = None) -> None:
         v = self.params.values
@@ -405,6 +411,12 @@ class LearnerNode(Node):
         self.sigma_pi = float(cfg["sigma_pi"])
         rng = np.random.default_rng([int(v["seed"]), session, len(done)])
         sess = PilcoSession(self.scn, rng=rng, sigma_pi=self.sigma_pi, policy=latest or start_policy)
+        if self.scn.apilco.keep_data and start_policy is not None:
+            earlier = self._earlier_trials(session)
+            for obs, act, _ in earlier:
+                sess.add_trial(obs, act, "earlier")
+            self.get_logger().info(f"session {session}: the model keeps {len(earlier)} trials of earlier sessions "
+                                   f"({sess.dataset.n} data points; apilco.keep_data)")
         kinds = []
         for obs, act, t in done:
             kinds.append(t["kind"])

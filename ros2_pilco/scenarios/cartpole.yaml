@@ -101,3 +101,5 @@ apilco:                       # chapter 7
                               # this many times, and must keep beating it, before it counts
   false_alarm_tolerance: 0.2  # a variance trial finding sigma within 20 % of the policy's sigma_pi
                               # means the chi^2 rule fired on model error: no relearning
+  keep_data: false            # true: the relearning model also learns from the earlier sessions'
+                              # trials (at the old noise), not from the new trials alone

@@ -35,3 +35,20 @@ def test_noise_step_is_detected_estimated_and_relearned(tmp_path, capsys):
         assert (out / name).stat().st_size > 1000
     printed = capsys.readouterr().out
     assert "trigger at t =" in printed and "variance trial: sigma_hat" in printed
+
+
+@pytest.mark.parametrize("keep", [False, True])
+def test_keep_data_trains_the_relearning_model_on_the_earlier_trials_too(tmp_path, keep):
+    out = tmp_path / "adapt"
+    code = cli_main(["adapt", "--scenario", "second_order", "--seed", "2", "--learn-trials", "1",
+                     "--relearn-trials", "1", "--operate", "20", "--schedule", "0.01,10:0.04", "--eval-trials", "2",
+                     "--out", str(out), "--set", "learning.policy_iters=5", "--set", "learning.gp_train_iters=20",
+                     "--set", f"apilco.keep_data={str(keep).lower()}"])
+    assert code == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["triggered"]
+    kinds = [t["kind"] for t in s["trials"]]
+    first_warm = kinds.index("warm")
+    old_n = s["trials"][first_warm - 1]["data_points"]  # all the old session recorded, operation included
+    assert old_n >= 3 * 40
+    assert s["trials"][first_warm]["data_points"] == (old_n if keep else 0) + 40

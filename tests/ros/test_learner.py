@@ -149,6 +149,29 @@ def test_busy_retrain_short_session_and_resume_in_operation(ros, tmp_path):
         assert p.stop() == 0, p.output()
 
 
+def test_with_keep_data_a_relearning_model_also_learns_from_the_earlier_sessions(ros, tmp_path):
+    scn = write_scenario(tmp_path, name="keep", horizon=10, **{"learning.max_trials": 1, "apilco.keep_data": True})
+    data = tmp_path / "data"
+    common = {"scenario": str(scn)}
+    learner = start_node(ros, "learner", params={**common, "data_dir": str(data), "auto_start": False,
+                                                 "max_trials": 0, "status_period": 0.1})
+    plant = start_node(ros, "plant", params={**common, "mode": "lockstep", "command_timeout": 2.0})
+    ctrl = start_node(ros, "controller", params=common)
+    status = ros.subscribe(LearnerStatus, f"{NS}/learner/status", conv.STATUS_QOS)
+    ros.wait_for_service(f"{NS}/learner/retrain")
+    assert ros.call(Retrain, f"{NS}/learner/retrain", Retrain.Request(sigma_pi=0.01, reason="first")).accepted
+    status.wait_for(1, timeout=60, where=lambda m: m.phase == "operating" and m.session == 1)
+    req = Retrain.Request(sigma_pi=0.03, warm_start_trials=1, reason="noise changed")
+    assert ros.call(Retrain, f"{NS}/learner/retrain", req).accepted
+    second = status.wait_for(1, timeout=60, where=lambda m: m.phase == "operating" and m.session == 2)[-1]
+    # the session-1 random trial (10 points) and the new warm-start trial (10): without
+    # keep_data the second session would hold 10 (test_busy_retrain_short_session_and_resume_in_operation)
+    assert second.data_points == 20 and len(second.trial_costs) == 1, second
+    assert "session 2: the model keeps 1 trials of earlier sessions (10 data points" in learner.output()
+    for p in (learner, plant, ctrl):
+        assert p.stop() == 0, p.output()
+
+
 def test_a_variance_trial_at_unchanged_noise_is_a_false_alarm_and_a_real_change_relearns(ros, tmp_path):
     """A retrain whose variance trial finds the policy's own sigma_pi ends without relearning
     (the chi-square rule fired on model error); after a real noise step the same request relearns."""
