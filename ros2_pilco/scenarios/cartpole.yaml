@@ -101,5 +101,7 @@ apilco:                       # chapter 7
                               # this many times, and must keep beating it, before it counts
   false_alarm_tolerance: 0.2  # a variance trial finding sigma within 20 % of the policy's sigma_pi
                               # means the chi^2 rule fired on model error: no relearning
-  keep_data: false            # true: the relearning model also learns from the earlier sessions'
-                              # trials (at the old noise), not from the new trials alone
+  keep_data: true             # the relearning model also learns from the earlier sessions' trials
+                              # (at the old noise), not from the new trials alone: offline at 0.04,
+                              # seeds 1-5, relearned policies 9.84 vs 13.94 on average, none of 20
+                              # failing (3 of 20 without); handed over 9.77 vs 9.96 (docs/results.md)

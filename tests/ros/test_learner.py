@@ -90,7 +90,7 @@ def test_recording_survives_kill_9_and_a_torn_line(ros, tmp_path):
 
 
 def test_busy_retrain_short_session_and_resume_in_operation(ros, tmp_path):
-    scn = write_scenario(tmp_path, name="short", horizon=10, **{"learning.max_trials": 1})
+    scn = write_scenario(tmp_path, name="short", horizon=10, **{"learning.max_trials": 1, "apilco.keep_data": False})
     data = tmp_path / "data"
     common = {"scenario": str(scn)}
     learner_params = {**common, "data_dir": str(data), "auto_start": False, "max_trials": 0,
@@ -164,8 +164,8 @@ def test_with_keep_data_a_relearning_model_also_learns_from_the_earlier_sessions
     req = Retrain.Request(sigma_pi=0.03, warm_start_trials=1, reason="noise changed")
     assert ros.call(Retrain, f"{NS}/learner/retrain", req).accepted
     second = status.wait_for(1, timeout=60, where=lambda m: m.phase == "operating" and m.session == 2)[-1]
-    # the session-1 random trial (10 points) and the new warm-start trial (10): without
-    # keep_data the second session would hold 10 (test_busy_retrain_short_session_and_resume_in_operation)
+    # the session-1 random trial (10 points) and the new warm-start trial (10); with keep_data
+    # off the second session holds 10 (test_busy_retrain_short_session_and_resume_in_operation)
     assert second.data_points == 20 and len(second.trial_costs) == 1, second
     assert "session 2: the model keeps 1 trials of earlier sessions (10 data points" in learner.output()
     for p in (learner, plant, ctrl):
