@@ -20,7 +20,8 @@ import numpy as np
 
 from ros2_pilco import __version__
 from ros2_pilco.core.gp import GPHyper, GPPosterior
-from ros2_pilco.core.persistence import ArtifactError, DirectoryLock, Journal, load_artifact, load_dataset, save_artifact, save_dataset
+from ros2_pilco.core.persistence import (ArtifactError, DirectoryLock, Journal, load_artifact, load_dataset,
+                                         save_artifact, save_dataset)
 from ros2_pilco.core.pilco import PilcoSession, Verdict, handover_index, judge_relearned, measurement_noise
 from ros2_pilco.core.plants import make_plant, rollout_trial
 from ros2_pilco.core.policy import Policy

@@ -27,8 +27,8 @@ import numpy as np
 from ros2_pilco.core.adaptive import variance_trial
 from ros2_pilco.core.backend import enable_jax_x64
 from ros2_pilco.core.noise import NoiseSchedule
-from ros2_pilco.core.offline import SimulatedSystem, TrialLog, initial_trials, relearning_iterations
 from ros2_pilco.core.dataset import Dataset
+from ros2_pilco.core.offline import SimulatedSystem, TrialLog, initial_trials, relearning_iterations
 from ros2_pilco.core.pilco import PilcoSession
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario

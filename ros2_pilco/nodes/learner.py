@@ -51,7 +51,8 @@ from ros2_pilco.core import residuals
 from ros2_pilco.core.dataset import Dataset
 from ros2_pilco.core.features import StateLayout
 from ros2_pilco.core.gp import GPPosterior
-from ros2_pilco.core.persistence import ArtifactError, DirectoryLock, Journal, load_artifact, load_dataset, save_artifact, save_dataset
+from ros2_pilco.core.persistence import (ArtifactError, DirectoryLock, Journal, load_artifact, load_dataset,
+                                         save_artifact, save_dataset)
 from ros2_pilco.core.pilco import PilcoSession, Verdict, handover_index, judge_relearned, model_arrays, with_sigma_pi
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario
@@ -401,8 +402,8 @@ class LearnerNode(Node):
     def _earlier_trials(self, session: int) -> list[tuple[np.ndarray, np.ndarray, dict[str, Any]]]:
         """The trials (no variance trials) that sessions before ``session`` recorded, in order."""
         records = self.journal.replay()  # complete lines only: the recorder may be appending
-        return [load_trial(self.data_dir / r["artifact"]) for r in records
-                if r.get("type") == "trial" and int(r.get("session", session)) < session and r.get("kind") != "variance"]
+        return [load_trial(self.data_dir / r["artifact"]) for r in records if r.get("type") == "trial"
+                and int(r.get("session", session)) < session and r.get("kind") != "variance"]
 
     def _run_session(self, session: int, cfg: dict[str, Any], start_policy: Policy | None,
                      done: list[tuple[np.ndarray, np.ndarray, dict[str, Any]]], latest: Policy | None = None) -> None:
