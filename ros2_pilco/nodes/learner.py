@@ -64,6 +64,7 @@ from ros2_pilco_msgs.msg import GPModel, LearnerStatus
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
 from ros2_pilco_msgs.srv import Retrain
 
+EARLIER = "earlier"  # kind of the earlier sessions' trials in a keep_data session (data only)
 CONTROLLER_MODE = {"random": "random", "warm_start": "policy", "policy": "policy", "confirm": "policy",
                    "variance": "zero"}
 
@@ -415,7 +416,7 @@ class LearnerNode(Node):
         if self.scn.apilco.keep_data and start_policy is not None:
             earlier = self._earlier_trials(session)
             for obs, act, _ in earlier:
-                sess.add_trial(obs, act, "earlier")
+                sess.add_trial(obs, act, EARLIER)
             self.get_logger().info(f"session {session}: the model keeps {len(earlier)} trials of earlier sessions "
                                    f"({sess.dataset.n} data points; apilco.keep_data)")
         kinds = []
@@ -526,7 +527,9 @@ class LearnerNode(Node):
 
     @staticmethod
     def _kinds(sess: PilcoSession) -> list[str]:
-        return [t["kind"] for t in sess.trials]
+        """Kinds of this session's trials (not the earlier sessions' ones kept by keep_data),
+        in the order of ``self.costs``."""
+        return [t["kind"] for t in sess.trials if t["kind"] != EARLIER]
 
     def _learn(self, session: int, sess: PilcoSession) -> None:
         """Train the model and optimise the policy (Algorithm 3.1 steps 2, 3), then publish both."""

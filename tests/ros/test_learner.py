@@ -150,24 +150,30 @@ def test_busy_retrain_short_session_and_resume_in_operation(ros, tmp_path):
 
 
 def test_with_keep_data_a_relearning_model_also_learns_from_the_earlier_sessions(ros, tmp_path):
-    scn = write_scenario(tmp_path, name="keep", horizon=10, **{"learning.max_trials": 1, "apilco.keep_data": True})
+    scn = write_scenario(tmp_path, name="keep", horizon=10, **{"learning.max_trials": 1, "apilco.keep_data": True,
+                                                               "learning.policy_iters": 3, "learning.gp_restarts": 0})
     data = tmp_path / "data"
     common = {"scenario": str(scn)}
     learner = start_node(ros, "learner", params={**common, "data_dir": str(data), "auto_start": False,
-                                                 "max_trials": 0, "status_period": 0.1})
+                                                 "max_trials": 1, "status_period": 0.1})
     plant = start_node(ros, "plant", params={**common, "mode": "lockstep", "command_timeout": 2.0})
     ctrl = start_node(ros, "controller", params=common)
     status = ros.subscribe(LearnerStatus, f"{NS}/learner/status", conv.STATUS_QOS)
     ros.wait_for_service(f"{NS}/learner/retrain")
     assert ros.call(Retrain, f"{NS}/learner/retrain", Retrain.Request(sigma_pi=0.01, reason="first")).accepted
-    status.wait_for(1, timeout=60, where=lambda m: m.phase == "operating" and m.session == 1)
+    status.wait_for(1, timeout=240, where=lambda m: m.phase == "operating" and m.session == 1)
     req = Retrain.Request(sigma_pi=0.03, warm_start_trials=1, reason="noise changed")
     assert ros.call(Retrain, f"{NS}/learner/retrain", req).accepted
-    second = status.wait_for(1, timeout=60, where=lambda m: m.phase == "operating" and m.session == 2)[-1]
-    # the session-1 random trial (10 points) and the new warm-start trial (10); with keep_data
-    # off the second session holds 10 (test_busy_retrain_short_session_and_resume_in_operation)
-    assert second.data_points == 20 and len(second.trial_costs) == 1, second
-    assert "session 2: the model keeps 1 trials of earlier sessions (10 data points" in learner.output()
+    second = status.wait_for(1, timeout=240, where=lambda m: m.phase == "operating" and m.session == 2)[-1]
+    # session 1's random and policy trials (10 points each), then this session's warm-start,
+    # policy and any confirmation trials (10 each); with keep_data off the first 20 would be missing
+    assert len(second.trial_costs) >= 2 and second.data_points == 20 + 10 * len(second.trial_costs), second
+    out = learner.output()
+    assert "session 2: the model keeps 2 trials of earlier sessions (20 data points" in out, out[-3000:]
+    # still a relearning session: its new policy is judged against the old one's warm-start cost
+    cost = second.trial_costs[0]
+    assert re.search(rf"session 2 trial \d+: the new policy .* the old one \(.*old policy {cost:.3f} under this noise",
+                     out), out[-3000:]
     for p in (learner, plant, ctrl):
         assert p.stop() == 0, p.output()
 
