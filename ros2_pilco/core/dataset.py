@@ -175,6 +175,11 @@ class Dataset:
         mask = tr.trial_id == tid
         return Transitions(*(a[mask] for a in tr))
 
+    def trial_observations(self, trial_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """One trial as recorded: observations [H+1, D] and actions [H, F] (inverse of ``add_trial``)."""
+        tr = self.trial(trial_id)
+        return np.vstack([tr.y_prev, tr.y_next[-1:]]), np.array(tr.u)
+
     def select_trials(self, trial_ids: Iterable[int]) -> Dataset:
         """New dataset holding only the given trials (ids kept)."""
         out = Dataset(self.state_dim, self.control_dim, self.dt)

@@ -298,8 +298,7 @@ def resume_run(scn: Scenario, seed: int, out: Path, progress: Callable[[str], No
     policy = Policy.from_arrays(*load_artifact(out / "policy.npz", "policy")) if records else None
     session = PilcoSession(scn, rng=rng, policy=policy)
     for rec, tid in zip(records, ids):
-        tr = dataset.trial(tid)
-        session.add_trial(np.vstack([tr.y_prev, tr.y_next[-1:]]), tr.u, rec["kind"])
+        session.add_trial(*dataset.trial_observations(tid), rec["kind"])
     if (out / "model.npz").exists() and records:
         m = load_model(out / "model.npz")
         session.hyper = GPHyper(m.log_ell, m.log_sf, m.log_sn)
@@ -310,18 +309,18 @@ def resume_run(scn: Scenario, seed: int, out: Path, progress: Callable[[str], No
     return session, system, log_
 
 
-def changed_settings(before: dict[str, Any], now: dict[str, Any]) -> list[str]:
+def changed_settings(before: dict[str, Any], now: dict[str, Any], _path: tuple[str, ...] = ()) -> list[str]:
     """Dotted keys whose value differs between two scenario dicts, except RESUMABLE_CHANGES
-    and the free-text description."""
+    (matched on the full path) and the top-level free-text description."""
     out = []
     for key in sorted(set(before) | set(now)):
-        a, b = before.get(key), now.get(key)
-        if key == "description":
+        path, a, b = (*_path, key), before.get(key), now.get(key)
+        if path in RESUMABLE_CHANGES or path == ("description",):
             continue
         if isinstance(a, dict) and isinstance(b, dict):
-            out += [f"{key}.{k}" for k in changed_settings(a, b) if (key, k) not in RESUMABLE_CHANGES]
+            out += changed_settings(a, b, path)
         elif a != b:
-            out.append(key)
+            out.append(".".join(path))
     return out
 
 

@@ -87,8 +87,9 @@ def save_trial(path: Path, obs: np.ndarray, actions: np.ndarray, dt: float, meta
 
 def load_trial(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     ds, meta = load_dataset(path)
-    tr = ds.transitions()
-    return np.vstack([tr.y_prev, tr.y_next[-1:]]), np.asarray(tr.u), meta
+    if ds.num_trials != 1:
+        raise ArtifactError(f"{path}: a trial file holds one trial, this one {ds.num_trials}")
+    return (*ds.trial_observations(ds.trial_ids[0]), meta)
 
 
 @dataclass

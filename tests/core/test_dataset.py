@@ -90,6 +90,20 @@ def test_trial_bookkeeping_and_slicing() -> None:
         ds.trial(9)
 
 
+def test_trial_observations_give_back_what_add_trial_took() -> None:
+    rng = np.random.default_rng(3)
+    ds = Dataset(4, 1)
+    trials = [_trial(rng, h, 4, 1) for h in (5, 1, 8)]
+    ids = [ds.add_trial(obs, act) for obs, act in trials]
+    for tid, (obs, act) in zip(reversed(ids), reversed(trials)):
+        got_obs, got_act = ds.trial_observations(tid)
+        np.testing.assert_array_equal(got_obs, obs)
+        np.testing.assert_array_equal(got_act, act)
+    got_act[:] = 0.0  # a copy, not a view of the read-only cache
+    with pytest.raises(ValueError, match="no trial 7"):
+        ds.trial_observations(7)
+
+
 def test_rebuild_from_transitions() -> None:
     rng = np.random.default_rng(3)
     ds = Dataset(4, 1, dt=0.1)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ros2_pilco.cli import main as cli_main
-from ros2_pilco.core.offline import TRIAL_JOURNAL, run_learning
+from ros2_pilco.core.offline import TRIAL_JOURNAL, changed_settings, run_learning
 from ros2_pilco.core.persistence import DirectoryLock, Journal, load_dataset, save_dataset
 from ros2_pilco.core.scenario import load_scenario
 
@@ -158,3 +158,13 @@ def test_ctrl_c_stops_learn_with_its_trials_on_disk_and_resume_finishes_the_run(
     summary = json.loads((out / "summary.json").read_text())
     assert [r["trial"] for r in summary["trials"]] == list(range(6))
     assert summary["trials"][:len(done)] == done
+
+
+def test_changed_settings_names_full_paths_and_allows_only_the_resumable_ones():
+    before = {"name": "a", "description": "x", "learning": {"max_trials": 5, "policy_iters": 10},
+              "plant": {"params": {"l": 0.5}, "learning": {"max_trials": 1}}}
+    now = {"name": "a", "description": "y", "learning": {"max_trials": 9, "policy_iters": 11},
+           "plant": {"params": {"l": 0.6}, "learning": {"max_trials": 2}}, "extra": 1}
+    assert changed_settings(before, now) == ["extra", "learning.policy_iters", "plant.learning.max_trials",
+                                             "plant.params.l"]
+    assert changed_settings(before, before) == []
