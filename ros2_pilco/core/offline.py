@@ -112,7 +112,7 @@ class TrialLog:
                **extra}
         if policy is not None:
             rec.update(predicted_cost=policy["predicted_cost"], policy_iterations=policy.get("iterations"),
-                       policy_restarts=policy.get("restarts", 0))
+                       policy_restarts=policy.get("restarts", 0), policy_explored=policy.get("explored", False))
         if model is not None:
             rec.update(gp_points=model["points"])
         rec["elapsed_seconds"] = self.elapsed
@@ -124,7 +124,7 @@ class TrialLog:
             self.journal.append(rec)
         pred = f"  predicted {rec['predicted_cost']:7.3f}" if "predicted_cost" in rec else ""
         if rec.get("policy_restarts"):
-            pred += f" (after {rec['policy_restarts']} restart(s))"
+            pred += f" (after {rec['policy_restarts']} restart(s){', exploring' if rec.get('policy_explored') else ''})"
         self.progress(f"trial {rec['trial']:2d} [{kind:6s}] data {rec['data_points']:4d}  "
                       f"model {rec['model_seconds']:6.1f} s  policy {rec['policy_seconds']:6.1f} s  "
                       f"cost {cost:7.3f}{pred}  solved {'yes' if solved else 'no'}")

@@ -282,8 +282,9 @@ class PilcoSession:
         except PolicySearchError as exc:
             log.error("policy search failed, keeping the previous policy: %s", exc)
             return {"seconds": 0.0, "predicted_cost": float("nan"), "ok": False, "message": str(exc)}
-        seconds, restarts = res.seconds, 0
+        seconds, restarts, explored = res.seconds, 0, False
         stalled = self.stalled()
+        explore = stalled and self.explore_on_stall()
         while restarts < ls.policy_restarts:
             why = self._restart_reason(res.predicted_cost, stalled and restarts == 0)
             if why is None:
@@ -299,10 +300,31 @@ class PilcoSession:
                      why, res.predicted_cost, restarts, alt.predicted_cost)
             if alt.predicted_cost < res.predicted_cost:
                 res = alt
+            elif explore and restarts == 1:
+                log.info("policy search: stalled at a cost above %.2f of the maximum; the next trial explores "
+                         "with the fresh controller (predicted %.3f, the continued one %.3f)",
+                         ls.stall_explore_above, alt.predicted_cost, res.predicted_cost)
+                res, explored = alt, True
         self.policy = Policy(res.policy, self.layout, self.policy.u_max, self.policy.sigma_pi)
         return {"seconds": seconds, "predicted_cost": res.predicted_cost, "initial_cost": res.initial_cost,
                 "iterations": res.iterations, "evaluations": res.evaluations, "ok": True, "message": res.message,
-                "restarts": restarts}
+                "restarts": restarts, "explored": explored}
+
+    def explore_on_stall(self) -> bool:
+        """Whether a stall is worth an exploration trial: its best policy trial costs more than
+        ``stall_explore_above`` of the maximum H.
+
+        The model of a stalled session knows only the region its controller keeps visiting. In
+        the spinning first session of a flagship run (11 trials, the pole turning through the
+        top, 29 of 40) it predicted 34.9-38.3 for five controllers that swing up and balance
+        elsewhere (7-10), so no search on it could prefer them, and the lower prediction kept the
+        spin at every trial. Running the fresh controller's search result instead gives the
+        model data from elsewhere; a controller that costs more than half the maximum has not
+        swung up and balanced, so little is lost by leaving it.
+        """
+        runs = self._policy_trials()
+        best = min((t["cost"] for t in runs), default=float("inf"))
+        return best > self.scenario.learning.stall_explore_above * self.spec.horizon
 
     def _restart_reason(self, predicted: float, stalled: bool) -> str | None:
         """Why a policy search result is worth a new start from a fresh controller (Eq. 4-1), or None.

@@ -217,6 +217,8 @@ class LearningSettings:
     restart_above: float = 0.95  # ... a mean expected cost per step above this (J > restart_above * H)
     stall_trials: int = 3  # a fresh controller is also tried when this many policy trials in a row, none
     stall_tolerance: float = 0.05  # solved, failed to lower the best earlier trial cost by this fraction
+    stall_explore_above: float = 0.5  # a stall whose best trial costs more than this fraction of H runs
+    # the fresh controller's search result even when it predicts more (exploration); 1: never
 
     def __post_init__(self) -> None:
         for k in ("initial_random_trials", "max_trials", "gp_train_iters", "policy_iters",
@@ -232,6 +234,8 @@ class LearningSettings:
         check(0 < self.restart_above <= 1, "restart_above", "must be in (0, 1] (a fraction of the cost's maximum)")
         check(self.stall_trials >= 0, "stall_trials", "must be >= 0 (0: off)")
         check(0 <= self.stall_tolerance < 1, "stall_tolerance", "must be in [0, 1) (a fraction of the best cost)")
+        check(0 <= self.stall_explore_above <= 1, "stall_explore_above",
+              "must be in [0, 1] (a fraction of the cost's maximum; 1: never explore)")
 
 
 @dataclass(frozen=True)

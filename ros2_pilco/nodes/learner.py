@@ -558,6 +558,7 @@ class LearnerNode(Node):
         self._save_policy(sess.policy, session, f"after{n:03d}", n, predicted_cost=res.get("predicted_cost"))
         self.policy = sess.policy
         restarted = f" after {res['restarts']} restart(s) from a fresh controller" if res.get("restarts") else ""
+        restarted += ", exploring with it (learning stalled)" if res.get("explored") else ""
         self.message = f"predicted cost {res.get('predicted_cost', float('nan')):.3f}{restarted}"
 
     # ================================================================ trials

@@ -77,6 +77,9 @@ learning:                     # Algorithm 3.1
   stall_trials: 3             # ... and when this many policy trials in a row, none solved, did not
   stall_tolerance: 0.05       # lower the best earlier one by 5 %: a search continued from a controller
                               # stuck in a local optimum (swinging without balancing) stays there
+  stall_explore_above: 0.5    # ... and if that stall costs more than this fraction of H, the next trial
+                              # runs the fresh controller's result even when it predicts more: the
+                              # model of a stuck session knows only where its controller goes (1: never)
 
 success:                      # "solved": over the last second of a trial ...
   window: 1.0                 # s

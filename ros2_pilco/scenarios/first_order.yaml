@@ -57,6 +57,7 @@ learning:
   restart_above: 0.95
   stall_trials: 3
   stall_tolerance: 0.05
+  stall_explore_above: 0.5
 
 success:                      # x within 0.1 of 1 over the last second
   window: 1.0

@@ -72,6 +72,7 @@ learning:
   restart_above: 0.95
   stall_trials: 3
   stall_tolerance: 0.05
+  stall_explore_above: 0.5
 
 success:                      # over the last second: within 0.2 rad of upright (mod 2 pi)
   window: 1.0

@@ -54,6 +54,7 @@ learning:
   restart_above: 0.95
   stall_trials: 3
   stall_tolerance: 0.05
+  stall_explore_above: 0.5
 
 success:                      # over the last second: x within 0.1 of 1, x_dot within 0.2 of 0
   window: 1.0

@@ -173,7 +173,7 @@ def test_a_stalled_session_also_searches_from_a_fresh_controller_and_keeps_the_b
     from ros2_pilco.core.scenario import load_scenario
 
     scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
-                                                        "learning.gp_restarts": 0})
+                                                        "learning.gp_restarts": 0, "learning.stall_explore_above": 1.0})
     session = _session_with_trial_costs(scn, [30.0, 30.0, 30.0])
     collect_random(session, SimulatedSystem(scn, np.random.default_rng(1)), 40)
     session.train_model()
@@ -205,3 +205,39 @@ def test_with_sigma_pi_changes_the_gp_controllers_noise_but_not_what_it_does():
     np.testing.assert_allclose(np.exp(new.params.log_sn), 0.041)
     x = np.random.default_rng(4).normal(size=(40, 4))
     np.testing.assert_allclose(new.action(x), old.action(x), atol=1e-8)
+
+
+def test_a_stall_above_the_explore_fraction_runs_the_fresh_controllers_result(caplog):
+    """learning.stall_explore_above (0.5 of H): a session stuck at a high cost explores with the
+    fresh controller's search result even when the continued controller predicts less."""
+    import logging
+    import re
+
+    from ros2_pilco.core.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.scenario import load_scenario
+
+    scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
+                                                        "learning.gp_restarts": 0})
+    h = scn.horizon
+    assert _session_with_trial_costs(scn, [0.6 * h] * 4).explore_on_stall()
+    assert not _session_with_trial_costs(scn, [0.6 * h, 0.6 * h, 0.45 * h, 0.6 * h]).explore_on_stall()
+    never = scn.with_overrides({"learning.stall_explore_above": 1.0})
+    assert not _session_with_trial_costs(never, [0.99 * h] * 4).explore_on_stall()
+
+    session = _session_with_trial_costs(scn, [0.6 * h] * 4)
+    assert session.stalled()
+    collect_random(session, SimulatedSystem(scn, np.random.default_rng(1)), 40)
+    session.train_model()
+    session.optimise_policy()  # the continued controller gets a head start on the fresh one
+    outcomes = set()
+    for _ in range(4):
+        caplog.clear()
+        with caplog.at_level(logging.INFO, logger="ros2_pilco.core.pilco"):
+            res = session.optimise_policy()
+        continued, fresh = map(float, re.search(r"predicted cost ([-\d.]+); restart 1 from a fresh controller: "
+                                                r"([-\d.]+)", caplog.text).groups())
+        assert res["predicted_cost"] == pytest.approx(fresh, abs=1e-3)  # the fresh one, better or not
+        assert res["explored"] == (fresh >= continued)
+        assert ("explores with the fresh controller" in caplog.text) == res["explored"]
+        outcomes.add(res["explored"])
+    assert True in outcomes  # the exploring branch ran (the fresh controller predicted more)
