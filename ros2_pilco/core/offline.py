@@ -284,10 +284,14 @@ def resume_run(scn: Scenario, seed: int, out: Path, progress: Callable[[str], No
     meta, records = journal.header["meta"], journal.replay()
     if meta.get("seed") != seed:
         raise ValueError(f"{path}: the run used seed {meta.get('seed')}, not {seed}")
-    changed = changed_settings(meta.get("settings", {}), json.loads(json.dumps(scn.to_dict())))
+    recorded = meta.get("settings", {})
+    changed = changed_settings(recorded, json.loads(json.dumps(scn.to_dict())))
     if changed:
-        raise ValueError(f"{path}: the run used other settings for {', '.join(changed)}; resume it with its own "
-                         f"scenario (only {', '.join('.'.join(k) for k in RESUMABLE_CHANGES)} may change)")
+        unknown = [k for k in changed if not _has_key(recorded, k)]
+        older = (f" ({', '.join(unknown)}: not in the run's settings; an earlier version of ros2_pilco, "
+                 f"without them, wrote it, and this one cannot continue it as it was)") if unknown else ""
+        raise ValueError(f"{path}: the run used other settings for {', '.join(changed)}{older}; resume it with "
+                         f"its own scenario (only {', '.join('.'.join(k) for k in RESUMABLE_CHANGES)} may change)")
     dataset, _ = load_dataset(out / "dataset.npz") if records else (None, None)
     ids = list(dataset.trial_ids) if dataset is not None else []
     if len(ids) < len(records):
@@ -307,6 +311,15 @@ def resume_run(scn: Scenario, seed: int, out: Path, progress: Callable[[str], No
     log_ = TrialLog.resumed(progress, out, journal, records)
     progress(f"resuming {out}: {len(records)} trials done, data {session.dataset.n}")
     return session, system, log_
+
+
+def _has_key(settings: dict[str, Any], dotted: str) -> bool:
+    node: Any = settings
+    for part in dotted.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return False
+        node = node[part]
+    return True
 
 
 def changed_settings(before: dict[str, Any], now: dict[str, Any], _path: tuple[str, ...] = ()) -> list[str]:

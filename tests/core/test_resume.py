@@ -5,6 +5,7 @@ import os
 import signal
 import subprocess
 import sys
+import zlib
 
 import numpy as np
 import pytest
@@ -113,6 +114,14 @@ def test_resume_rejects_another_seed_other_settings_and_a_directory_without_a_jo
     capsys.readouterr()
     assert cli_main(learn_args(tmp_path / "empty", "--resume")) == 2
     assert "nothing to resume" in capsys.readouterr().err
+    # a run journalled by an earlier version, whose settings lack a key this version has
+    lines = (out / TRIAL_JOURNAL).read_bytes().splitlines()
+    head = json.loads(lines[0].split(b" ", 1)[1])
+    del head["meta"]["settings"]["learning"]["stall_explore_above"]
+    body = json.dumps(head).encode()
+    (out / TRIAL_JOURNAL).write_bytes(b"\n".join([b"%08x %s" % (zlib.crc32(body), body), *lines[1:]]) + b"\n")
+    assert cli_main(args) == 2
+    assert "learning.stall_explore_above: not in the run's settings; an earlier version" in capsys.readouterr().err
 
 
 def test_a_second_writer_on_the_same_directory_fails_at_once_and_a_dead_one_frees_it(tmp_path, capsys):
