@@ -112,7 +112,8 @@ class TrialLog:
                **extra}
         if policy is not None:
             rec.update(predicted_cost=policy["predicted_cost"], policy_iterations=policy.get("iterations"),
-                       policy_restarts=policy.get("restarts", 0), policy_explored=policy.get("explored", False))
+                       policy_restarts=policy.get("restarts", 0), policy_explored=policy.get("explored", False),
+                       policy_fresh=policy.get("fresh", False))
         if model is not None:
             rec.update(gp_points=model["points"])
         rec["elapsed_seconds"] = self.elapsed
@@ -302,7 +303,7 @@ def resume_run(scn: Scenario, seed: int, out: Path, progress: Callable[[str], No
     policy = Policy.from_arrays(*load_artifact(out / "policy.npz", "policy")) if records else None
     session = PilcoSession(scn, rng=rng, policy=policy)
     for rec, tid in zip(records, ids):
-        session.add_trial(*dataset.trial_observations(tid), rec["kind"])
+        session.add_trial(*dataset.trial_observations(tid), rec["kind"], fresh=rec.get("policy_fresh", False))
     if (out / "model.npz").exists() and records:
         m = load_model(out / "model.npz")
         session.hyper = GPHyper(m.log_ell, m.log_sf, m.log_sn)

@@ -193,6 +193,7 @@ class PilcoSession:
         self.model: GPPosterior | None = None
         self.hyper: GPHyper | None = None
         self.trials: list[dict[str, Any]] = []
+        self._fresh_policy = False  # the policy is a fresh controller's search result (not yet run)
 
     @property
     def sigma_pi(self) -> float:
@@ -204,23 +205,40 @@ class PilcoSession:
         u_max = np.asarray(self.policy.u_max)
         return self.rng.uniform(-u_max, u_max)
 
-    def add_trial(self, observations: np.ndarray, actions: np.ndarray, kind: str = "policy") -> int:
-        """Record a trial's measured states [H+1, D] and actions [H, F]; returns its trial id."""
+    def add_trial(self, observations: np.ndarray, actions: np.ndarray, kind: str = "policy",
+                  fresh: bool | None = None) -> int:
+        """Record a trial's measured states [H+1, D] and actions [H, F]; returns its trial id.
+
+        ``fresh``: a policy trial ran a fresh controller's search result (None: whether the last
+        ``optimise_policy`` ended with one; given when trials are replayed from a journal).
+        """
         tid = self.dataset.add_trial(observations, actions)
+        if kind == "policy":
+            fresh, self._fresh_policy = (self._fresh_policy if fresh is None else bool(fresh)), False
         self.trials.append({"trial_id": tid, "kind": kind, "steps": int(np.shape(actions)[0]),
-                            "cost": self.trial_cost(observations), "solved": self.is_solved(observations)})
+                            "cost": self.trial_cost(observations), "solved": self.is_solved(observations),
+                            "fresh": bool(fresh) and kind == "policy"})
         return tid
 
     def stalled(self) -> bool:
-        """Whether learning is stuck: the last ``stall_trials`` policy trials solved nothing and
-        none lowered the best earlier policy-trial cost by ``stall_tolerance`` of it.
+        """Whether learning is stuck: the last ``stall_trials`` policy trials, all continuing
+        the search of the one before, solved nothing and none lowered the best earlier
+        policy-trial cost by ``stall_tolerance`` of it.
 
         A local optimum of the policy search (a swing that never balances, a balance off the
         centre) keeps giving the same trial cost; continuing from the same controller stays in it.
+        A trial that ran a fresh controller's result starts the count anew: that controller
+        gets ``stall_trials`` trials to improve. (Offline, seed 6 of the default scenario: when
+        every stalled trial explored from a new controller, 10 exploration trials, 27.5-37.2,
+        solved nothing; with the count started anew, the second trial after one exploration
+        solved, 7.9.)
         """
         k, tol = self.scenario.learning.stall_trials, self.scenario.learning.stall_tolerance
         runs = self._policy_trials()
         if k <= 0 or len(runs) <= k or any(t["solved"] for t in runs):
+            return False
+        last_fresh = max((i for i, t in enumerate(runs) if t.get("fresh")), default=-1)
+        if len(runs) - 1 - last_fresh < k:
             return False
         best_before = min(t["cost"] for t in runs[:-k])
         return min(t["cost"] for t in runs[-k:]) > (1.0 - tol) * best_before
@@ -282,7 +300,7 @@ class PilcoSession:
         except PolicySearchError as exc:
             log.error("policy search failed, keeping the previous policy: %s", exc)
             return {"seconds": 0.0, "predicted_cost": float("nan"), "ok": False, "message": str(exc)}
-        seconds, restarts, explored = res.seconds, 0, False
+        seconds, restarts, explored, fresh = res.seconds, 0, False, False
         stalled = self.stalled()
         explore = stalled and self.explore_on_stall()
         while restarts < ls.policy_restarts:
@@ -299,16 +317,17 @@ class PilcoSession:
             log.info("policy search: %s; predicted cost %.3f; restart %d from a fresh controller: %.3f",
                      why, res.predicted_cost, restarts, alt.predicted_cost)
             if alt.predicted_cost < res.predicted_cost:
-                res = alt
+                res, fresh = alt, True
             elif explore and restarts == 1:
                 log.info("policy search: stalled at a cost above %.2f of the maximum; the next trial explores "
                          "with the fresh controller (predicted %.3f, the continued one %.3f)",
                          ls.stall_explore_above, alt.predicted_cost, res.predicted_cost)
-                res, explored = alt, True
+                res, explored, fresh = alt, True, True
         self.policy = Policy(res.policy, self.layout, self.policy.u_max, self.policy.sigma_pi)
+        self._fresh_policy = fresh
         return {"seconds": seconds, "predicted_cost": res.predicted_cost, "initial_cost": res.initial_cost,
                 "iterations": res.iterations, "evaluations": res.evaluations, "ok": True, "message": res.message,
-                "restarts": restarts, "explored": explored}
+                "restarts": restarts, "explored": explored, "fresh": fresh}
 
     def explore_on_stall(self) -> bool:
         """Whether a stall is worth an exploration trial: its best policy trial costs more than

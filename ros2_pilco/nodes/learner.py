@@ -424,7 +424,7 @@ class LearnerNode(Node):
         for obs, act, t in done:
             kinds.append(t["kind"])
             if t["kind"] != "variance":
-                sess.add_trial(obs, act, t["kind"])
+                sess.add_trial(obs, act, t["kind"], fresh=t.get("fresh", False))
                 self.costs.append(float(t["cost"]))
             elif "sigma_estimate" in t:
                 self.sigma_pi = float(t["sigma_estimate"])
@@ -581,6 +581,8 @@ class LearnerNode(Node):
                 extra["sigma_estimate"] = sigma
         else:
             sess.add_trial(obs, act, kind)
+            if kind == "policy":
+                extra["fresh"] = sess.trials[-1]["fresh"]  # a fresh controller's result: the stall count restarts
             self.data_points = sess.dataset.n
             self.costs.append(cost)
             self.solved = self.solved or (solved and kind == "policy")  # a new policy solved it

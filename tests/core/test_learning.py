@@ -240,4 +240,26 @@ def test_a_stall_above_the_explore_fraction_runs_the_fresh_controllers_result(ca
         assert res["explored"] == (fresh >= continued)
         assert ("explores with the fresh controller" in caplog.text) == res["explored"]
         outcomes.add(res["explored"])
+        assert res["fresh"]  # better or not, the fresh controller's result is the policy now
     assert True in outcomes  # the exploring branch ran (the fresh controller predicted more)
+    # the trial that runs it is marked, and the stall count starts anew after it
+    system = SimulatedSystem(scn, np.random.default_rng(2))
+    traj = system.run(lambda y, t: session.policy.action(y))
+    session.add_trial(traj["observations"], traj["actions"], "confirm")  # not a policy trial: not marked
+    assert not session.trials[-1]["fresh"]
+    session.add_trial(traj["observations"], traj["actions"], "policy")
+    assert session.trials[-1]["fresh"] and not session.stalled()
+    session.add_trial(traj["observations"], traj["actions"], "policy")
+    assert not session.trials[-1]["fresh"]  # consumed by the one trial that ran it
+
+
+def test_the_stall_count_restarts_after_a_trial_that_ran_a_fresh_controller():
+    from ros2_pilco.core.scenario import load_scenario
+
+    scn = load_scenario("cartpole")
+    s = _session_with_trial_costs(scn, [30.0] * 6)
+    assert s.stalled()
+    s.trials[4]["fresh"] = True  # policy trial 4 ran a fresh controller: only trials 5, 6 came after it
+    assert not s.stalled()
+    s.trials.append({"trial_id": 7, "kind": "policy", "steps": 40, "cost": 30.0, "solved": False, "fresh": False})
+    assert s.stalled()  # three continued trials after it, none better by 5 %
