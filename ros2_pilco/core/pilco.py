@@ -336,10 +336,10 @@ class PilcoSession:
         The model of a stalled session knows only the region its controller keeps visiting. In
         the spinning first session of a flagship run (11 trials, the pole turning through the
         top, 29 of 40) it predicted 34.9-38.3 for five controllers that swing up and balance
-        (8.7-11.8 measured, learned in other runs), so no search on it could prefer them, and the
-        lower prediction kept the spin at every trial. Running the fresh controller's search result instead gives the
-        model data from elsewhere; a controller that costs more than half the maximum has not
-        swung up and balanced, so little is lost by leaving it.
+        (8.7-11.8 measured, learned in other runs), so no search on it could prefer them, and
+        the lower prediction kept the spin at every trial. Running the fresh controller's
+        search result instead gives the model data from elsewhere; a controller that costs more
+        than half the maximum has not swung up and balanced, so little is lost by leaving it.
         """
         runs = self._policy_trials()
         best = min((t["cost"] for t in runs), default=float("inf"))
