@@ -113,7 +113,7 @@ class TrialLog:
         if policy is not None:
             rec.update(predicted_cost=policy["predicted_cost"], policy_iterations=policy.get("iterations"),
                        policy_restarts=policy.get("restarts", 0), policy_explored=policy.get("explored", False),
-                       policy_fresh=policy.get("fresh", False))
+                       policy_fresh=session.trials[-1]["fresh"])  # as the session counts it (stalled())
         if model is not None:
             rec.update(gp_points=model["points"])
         rec["elapsed_seconds"] = self.elapsed

@@ -214,10 +214,13 @@ class PilcoSession:
         """
         tid = self.dataset.add_trial(observations, actions)
         if kind == "policy":
-            fresh, self._fresh_policy = (self._fresh_policy if fresh is None else bool(fresh)), False
+            fresh = self._fresh_policy if fresh is None else fresh
+            self._fresh_policy = False  # this trial ran it
+        else:
+            fresh = False  # only a policy trial runs the search result
         self.trials.append({"trial_id": tid, "kind": kind, "steps": int(np.shape(actions)[0]),
                             "cost": self.trial_cost(observations), "solved": self.is_solved(observations),
-                            "fresh": bool(fresh) and kind == "policy"})
+                            "fresh": bool(fresh)})
         return tid
 
     def stalled(self) -> bool:
