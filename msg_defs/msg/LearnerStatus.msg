@@ -8,5 +8,6 @@ float64[] trial_costs         # total cost of every trial of this session so far
 float64 last_model_seconds
 float64 last_policy_seconds
 float64 sigma_pi
-bool solved
+bool solved                   # a new policy of this session solved the task (in a relearning session: also in its
+                              # confirmation trials, at no more than the old policy's mean warm-start cost)
 string message

@@ -469,6 +469,9 @@ class LearnerNode(Node):
                     f"solved {[r[0] for r in results]}, mean cost {verdict.cost:.3f}; old policy "
                     f"{np.mean(old_costs):.3f} under this noise){'' if verdict.success else '; learning on'}")
             candidates.append((verdict, tid, sess.policy))
+            if verdict.success:  # solved, and in a relearning session confirmed against the old policy
+                self.solved = True
+                self._publish_status()
             if verdict.success and v["stop_when_solved"]:
                 break
         reason = "solved" if self.solved else "out of trials"
@@ -585,7 +588,6 @@ class LearnerNode(Node):
                 extra["fresh"] = sess.trials[-1]["fresh"]  # a fresh controller's result: the stall count restarts
             self.data_points = sess.dataset.n
             self.costs.append(cost)
-            self.solved = self.solved or (solved and kind == "policy")  # a new policy solved it
         self._event({"type": "trial", **meta, "artifact": path, "steps": steps, **extra})
         self.trial = tid + 1
         ms = self.model_s if kind == "policy" else 0.0

@@ -200,6 +200,11 @@ def test_launched_system_learns_the_swing_up_then_adapts_to_a_noise_step(ros, tm
           f"relearned (sigma_pi {new.sigma_pi:.4f}): {np.round(relearned, 2)} (mean {np.mean(relearned):.2f}); "
           f"learner costs {np.round(new.trial_costs, 2)}")
     kept_old = f"session {new.session}: no new policy beat the old one" in launch.output()
+    # "solved" on the status means a relearned policy passed its confirmation trials too, not
+    # that some policy trial happened to solve
+    succeeded = [line for line in launch.output().splitlines() if f"session {new.session} trial " in line
+                 and "the new policy solves the task and beats" in line]
+    assert new.solved == bool(succeeded), new.message
     assert launch.stop() == 0, launch.output()[-3000:]
     report = {"kept_old_policy": kept_old, "learning_costs": list(final.trial_costs),
               "at_learned_noise": at_learned_noise, "chi2_false_fire_rate": float(fired.mean()), "longest_firing_run": int(runs.max(initial=0)),
