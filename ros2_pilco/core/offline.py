@@ -113,6 +113,7 @@ class TrialLog:
         if policy is not None:
             rec.update(predicted_cost=policy["predicted_cost"], policy_iterations=policy.get("iterations"),
                        policy_restarts=policy.get("restarts", 0), policy_explored=policy.get("explored", False),
+                       policy_fresh_starts=policy.get("fresh_starts", 0),
                        policy_fresh=session.trials[-1]["fresh"])  # as the session counts it (stalled())
         if model is not None:
             rec.update(gp_points=model["points"])
@@ -124,6 +125,9 @@ class TrialLog:
         if self.journal is not None:
             self.journal.append(rec)
         pred = f"  predicted {rec['predicted_cost']:7.3f}" if "predicted_cost" in rec else ""
+        if rec.get("policy_fresh_starts"):
+            pred += f" (best of the policy at hand and {rec['policy_fresh_starts']} fresh controller(s): " \
+                    f"{'a fresh one' if rec.get('policy_fresh') else 'the policy at hand'})"
         if rec.get("policy_restarts"):
             pred += f" (after {rec['policy_restarts']} restart(s){', exploring' if rec.get('policy_explored') else ''})"
         self.progress(f"trial {rec['trial']:2d} [{kind:6s}] data {rec['data_points']:4d}  "
@@ -180,7 +184,7 @@ def learning_iterations(session: PilcoSession, system: SimulatedSystem, log_: Tr
     tried = []
     for _ in range(n_iter):
         m = session.train_model()
-        p = session.optimise_policy()
+        p = session.optimise_policy(relearning=bool(old_costs))
 
         def run_trial(kind: str) -> tuple[bool, float]:
             timing = (m, p) if kind == "policy" else (None, None)  # learning time goes on the policy trial

@@ -281,10 +281,13 @@ class PilcoSession:
                 "nlml": [float(v) for v in np.atleast_1d(info.get("nlml", []))],
                 "noise_std": [float(v) for v in np.exp(np.asarray(hyp.log_sn))]}
 
-    def optimise_policy(self, progress=None, should_stop=None, max_seconds: float | None = None) -> dict[str, Any]:
+    def optimise_policy(self, progress=None, should_stop=None, max_seconds: float | None = None,
+                        relearning: bool = False) -> dict[str, Any]:
         """Step 3: minimise the predicted expected return; keep the old policy on failure.
 
         ``max_seconds``: wall-time budget of each search (None: ``learning.policy_search_seconds``).
+        ``relearning``: a relearning session (Section 7-3); its first search also runs from
+        fresh controllers (:meth:`relearn_fresh_starts`).
         """
         from ros2_pilco.core.policy_search import PolicySearchError, optimise_policy
 
@@ -304,6 +307,19 @@ class PilcoSession:
             log.error("policy search failed, keeping the previous policy: %s", exc)
             return {"seconds": 0.0, "predicted_cost": float("nan"), "ok": False, "message": str(exc)}
         seconds, restarts, explored, fresh = res.seconds, 0, False, False
+        starts = self.relearn_fresh_starts(relearning)
+        for k in range(starts):
+            try:
+                alt = search(initial_policy(scn, self.rng, self.sigma_pi).params)
+            except PolicySearchError as exc:
+                log.warning("relearning search from a fresh controller failed: %s", exc)
+                break
+            seconds += alt.seconds
+            log.info("policy search: relearning, fresh controller %d of %d: predicted cost %.3f (best so far %.3f, "
+                     "%s)", k + 1, starts, alt.predicted_cost, res.predicted_cost,
+                     "fresh" if fresh else "from the policy at hand")
+            if alt.predicted_cost < res.predicted_cost:
+                res, fresh = alt, True
         stalled = self.stalled()
         explore = stalled and self.explore_on_stall()
         while restarts < ls.policy_restarts:
@@ -321,7 +337,9 @@ class PilcoSession:
                      why, res.predicted_cost, restarts, alt.predicted_cost)
             if alt.predicted_cost < res.predicted_cost:
                 res, fresh = alt, True
-            elif explore and restarts == 1:
+            elif explore and restarts == 1 and alt.predicted_cost <= ls.restart_above * self.spec.horizon:
+                # not a fresh result still predicting near the maximum: its search never left the flat
+                # part of the saturating cost, and its trial would stay near the start (RBF-10 seed 1: 39.99)
                 log.info("policy search: stalled at a cost above %.2f of the maximum; the next trial explores "
                          "with the fresh controller (predicted %.3f, the continued one %.3f)",
                          ls.stall_explore_above, alt.predicted_cost, res.predicted_cost)
@@ -330,7 +348,23 @@ class PilcoSession:
         self._fresh_policy = fresh
         return {"seconds": seconds, "predicted_cost": res.predicted_cost, "initial_cost": res.initial_cost,
                 "iterations": res.iterations, "evaluations": res.evaluations, "ok": True, "message": res.message,
-                "restarts": restarts, "explored": explored, "fresh": fresh}
+                "restarts": restarts, "explored": explored, "fresh": fresh, "fresh_starts": starts}
+
+    def relearn_fresh_starts(self, relearning: bool) -> int:
+        """Searches from fresh controllers (Eq. 4-1) beside the one from the policy at hand: in
+        the first policy search of a relearning session, ``apilco.relearn_fresh_starts``; the
+        lowest predicted cost wins.
+
+        Relearning starts from the old policy (Fig. 7-7), and a search continued from it stays
+        in its local optimum. An online first session often ends with a slow swing-up (it stops
+        at the first solved trial); on the relearning model of such a run (σ = 0.04, its first
+        session's trials and four warm-start trials) the search from the old policy predicted
+        14.9 (17.0 over 60 trials), two of three from fresh controllers 8.5 and 8.0 (11.0, 12.8).
+        Later searches continue from the winner.
+        """
+        if not relearning or self._policy_trials():
+            return 0
+        return int(self.scenario.apilco.relearn_fresh_starts)
 
     def explore_on_stall(self) -> bool:
         """Whether a stall is worth an exploration trial: its best policy trial costs more than

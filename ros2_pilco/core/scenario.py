@@ -295,6 +295,7 @@ class APilcoSettings:
     confirm_trials: int = 2  # repetitions a relearned policy must pass before it counts (judge_relearned)
     false_alarm_tolerance: float = 0.2  # variance trial's sigma within this of sigma_pi: no relearning
     keep_data: bool = False  # relearning model trained on the earlier sessions' trials too (Section 7-3)
+    relearn_fresh_starts: int = 0  # first relearning search: also from this many fresh controllers (Eq. 4-1)
 
     def __post_init__(self) -> None:
         check(self.window >= 2, "window", "must be >= 2 (chi^2 has N-1 degrees of freedom)")
@@ -302,6 +303,7 @@ class APilcoSettings:
         check(self.variance_trial_duration > 0, "variance_trial_duration", "must be > 0")
         check(self.warm_start_trials >= 0, "warm_start_trials", "must be >= 0")
         check(self.confirm_trials >= 0, "confirm_trials", "must be >= 0")
+        check(self.relearn_fresh_starts >= 0, "relearn_fresh_starts", "must be >= 0")
         check(self.false_alarm_tolerance >= 0, "false_alarm_tolerance", "must be >= 0")
         check(self.consecutive >= 1, "consecutive", "must be >= 1")
         check((self.k is not None) == (self.decision == "k_of_n"), "k", "is required by, and only used with, k_of_n")

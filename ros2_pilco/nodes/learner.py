@@ -453,7 +453,7 @@ class LearnerNode(Node):
         candidates: list[tuple[Verdict, int, Policy]] = []
         confirm = int(v["confirm_trials"])
         while sum(k == "policy" for k in self._kinds(sess)) < int(v["max_trials"]):
-            self._learn(session, sess)
+            self._learn(session, sess, relearning=bool(old_costs))
             tid, results = self.trial, []
 
             def run_trial(kind: str) -> tuple[bool, float]:
@@ -535,8 +535,11 @@ class LearnerNode(Node):
         in the order of ``self.costs``."""
         return [t["kind"] for t in sess.trials if t["kind"] != EARLIER]
 
-    def _learn(self, session: int, sess: PilcoSession) -> None:
-        """Train the model and optimise the policy (Algorithm 3.1 steps 2, 3), then publish both."""
+    def _learn(self, session: int, sess: PilcoSession, relearning: bool = False) -> None:
+        """Train the model and optimise the policy (Algorithm 3.1 steps 2, 3), then publish both.
+
+        ``relearning``: a session judged against the old policy's warm-start trials.
+        """
         self._check_stop()
         self._set_phase("training_model")
         info = sess.train_model()
@@ -552,7 +555,8 @@ class LearnerNode(Node):
             self.message = text
 
         res = sess.optimise_policy(progress=progress, should_stop=self._check_stop,
-                                   max_seconds=float(self.params.values["policy_search_seconds"]))
+                                   max_seconds=float(self.params.values["policy_search_seconds"]),
+                                   relearning=relearning)
         self.policy_s = float(res["seconds"])
         if res.get("ok"):
             self.get_logger().info(f"policy search: {res['iterations']} iterations, {res['evaluations']} "
@@ -562,6 +566,9 @@ class LearnerNode(Node):
         self.policy = sess.policy
         restarted = f" after {res['restarts']} restart(s) from a fresh controller" if res.get("restarts") else ""
         restarted += ", exploring with it (learning stalled)" if res.get("explored") else ""
+        if res.get("fresh_starts"):
+            restarted += (f" (best of the policy at hand and {res['fresh_starts']} fresh controller(s): "
+                          f"{'a fresh one' if res.get('fresh') else 'the policy at hand'})")
         self.message = f"predicted cost {res.get('predicted_cost', float('nan')):.3f}{restarted}"
 
     # ================================================================ trials

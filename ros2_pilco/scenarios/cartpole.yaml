@@ -79,7 +79,8 @@ learning:                     # Algorithm 3.1
                               # stuck in a local optimum (swinging without balancing) stays there
   stall_explore_above: 0.5    # ... and if that stall costs more than this fraction of H, the next trial
                               # runs the fresh controller's result even when it predicts more: the
-                              # model of a stuck session knows only where its controller goes (1: never)
+                              # model of a stuck session knows only where its controller goes (1: never),
+                              # unless the fresh result predicts more than restart_above of H
 
 success:                      # "solved": over the last second of a trial ...
   window: 1.0                 # s
@@ -108,3 +109,7 @@ apilco:                       # chapter 7
                               # (at the old noise), not from the new trials alone: offline at 0.04,
                               # seeds 1-5, relearned policies 9.84 vs 13.94 on average, none of 20
                               # failing (3 of 20 without); handed over 9.77 vs 9.96 (docs/results.md)
+  relearn_fresh_starts: 2     # the first relearning search also runs from this many fresh controllers
+                              # and keeps the lowest prediction: a search from the old policy stays
+                              # in its local optimum (on one flagship run's relearning model: 17.0
+                              # over 60 trials from the old policy, 11.0 from the fresh winner)

@@ -263,3 +263,81 @@ def test_the_stall_count_restarts_after_a_trial_that_ran_a_fresh_controller():
     assert not s.stalled()
     s.trials.append({"trial_id": 7, "kind": "policy", "steps": 40, "cost": 30.0, "solved": False, "fresh": False})
     assert s.stalled()  # three continued trials after it, none better by 5 %
+
+
+def test_the_first_relearning_search_also_runs_from_fresh_controllers_and_keeps_the_lowest(caplog):
+    """apilco.relearn_fresh_starts: in a relearning session's first policy search only, the
+    search from the policy at hand is joined by that many searches from fresh controllers
+    (Eq. 4-1), and the lowest predicted cost wins; the trial that runs a fresh winner is marked."""
+    import logging
+    import re
+
+    from ros2_pilco.core.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.pilco import PilcoSession
+    from ros2_pilco.core.scenario import load_scenario
+
+    scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
+                                                        "learning.gp_restarts": 0, "apilco.relearn_fresh_starts": 2})
+    session = PilcoSession(scn, rng=np.random.default_rng(0))
+    system = SimulatedSystem(scn, np.random.default_rng(1))
+    collect_random(session, system, 40)
+    session.train_model()
+    start = session.policy
+    assert session.relearn_fresh_starts(False) == 0  # a first session: none
+    assert session.optimise_policy()["fresh_starts"] == 0
+    session.scenario = scn.with_overrides({"learning.policy_iters": 40})
+    session.policy = start
+    session.optimise_policy()
+    trained = session.policy  # far ahead of a fresh controller given 3 iterations
+    session.scenario = scn
+    outcomes = set()
+    for seed, at_hand in enumerate([start, start, trained, trained]):
+        session.policy, session.rng = at_hand, np.random.default_rng(100 + seed)
+        caplog.clear()
+        with caplog.at_level(logging.INFO, logger="ros2_pilco.core.pilco"):
+            res = session.optimise_policy(relearning=True)
+        fresh = [float(v) for v in re.findall(r"fresh controller \d of 2: predicted cost ([-\d.]+)", caplog.text)]
+        assert res["fresh_starts"] == 2 and len(fresh) == 2, caplog.text
+        continued = float(re.search(r"fresh controller 1 of 2: predicted cost [-\d.]+ \(best so far ([-\d.]+)",
+                                    caplog.text).group(1))
+        assert res["predicted_cost"] == pytest.approx(min(continued, *fresh), abs=1e-3)
+        assert res["fresh"] == (min(fresh) < continued)
+        outcomes.add(res["fresh"])
+    assert outcomes == {True, False}  # both branches ran: a fresh controller won, and the policy at hand won
+    session.policy = start
+    session.optimise_policy(relearning=True)
+    traj = system.run(lambda y, t: session.policy.action(y))
+    session.add_trial(traj["observations"], traj["actions"], "policy")
+    assert session.relearn_fresh_starts(True) == 0  # later searches continue from the winner
+    assert session.optimise_policy(relearning=True)["fresh_starts"] == 0
+    with pytest.raises(ValueError, match="relearn_fresh_starts"):
+        scn.with_overrides({"apilco.relearn_fresh_starts": -1})
+
+
+def test_a_stalled_session_does_not_explore_with_a_fresh_result_predicting_near_the_maximum(caplog):
+    """A fresh controller whose search still predicts more than restart_above * H never left
+    the flat part of the saturating cost: running it would explore nothing (RBF-10 seed 1 ran
+    one predicting 39.99 of 40 and measured 39.99), so the better of the two predictions runs."""
+    import logging
+    import re
+
+    from ros2_pilco.core.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.scenario import load_scenario
+
+    scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
+                                                        "learning.gp_restarts": 0, "learning.restart_above": 1e-9})
+    h = scn.horizon
+    session = _session_with_trial_costs(scn, [0.6 * h] * 4)
+    assert session.stalled() and session.explore_on_stall()
+    collect_random(session, SimulatedSystem(scn, np.random.default_rng(1)), 40)
+    session.train_model()
+    session.optimise_policy()
+    for _ in range(3):
+        caplog.clear()
+        with caplog.at_level(logging.INFO, logger="ros2_pilco.core.pilco"):
+            res = session.optimise_policy()
+        continued, fresh = map(float, re.search(r"predicted cost ([-\d.]+); restart 1 from a fresh controller: "
+                                                r"([-\d.]+)", caplog.text).groups())
+        assert not res["explored"] and "explores" not in caplog.text
+        assert res["predicted_cost"] == pytest.approx(min(continued, fresh), abs=1e-3)
+        assert res["fresh"] == (fresh < continued)

@@ -14,7 +14,8 @@ test). The tests judge everything themselves from /pilco/ground_truth:
    σ_ε,π = σ̂ from the old policy (``WARM_START_TRIALS`` warm-start trials, then policy trials until a new
    policy solves the task at no more than the old policy's mean warm-start cost in its trial
    and in two confirmation trials, at most ``RELEARN_TRIALS`` policy trials, each policy search
-   within ``POLICY_SEARCH_SECONDS``; ``FIRST_SESSION_SEARCH_SECONDS`` in the first session), publishes new
+   within ``POLICY_SEARCH_SECONDS``, the first one also from two fresh controllers (the scenario's
+   ``apilco.relearn_fresh_starts``); ``FIRST_SESSION_SEARCH_SECONDS`` in the first session), publishes new
    policies and operates again with the one chosen by ``core.pilco.handover_index`` (the old
    one if no new policy beat it). The same evaluation with that policy should give a lower
    mean cost than the old one; when it does not, or the old policy was kept, the test reports
