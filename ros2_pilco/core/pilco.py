@@ -359,8 +359,9 @@ class PilcoSession:
         in its local optimum. An online first session often ends with a slow swing-up (it stops
         at the first solved trial); on the relearning model of such a run (σ = 0.04, its first
         session's trials and four warm-start trials) the search from the old policy predicted
-        14.9 (17.0 over 60 trials), two of three from fresh controllers 8.5 and 8.0 (11.0, 12.8).
-        Later searches continue from the winner.
+        14.9 (17.0 over 60 trials), two of three from fresh controllers 8.5 and 8.0 (11.0, 12.8);
+        on two other runs' models the search from the old policy still predicted lowest. Later
+        searches continue from the winner.
         """
         if not relearning or self._policy_trials():
             return 0
