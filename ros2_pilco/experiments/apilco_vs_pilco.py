@@ -153,7 +153,8 @@ def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario
             rows.append(("fig7-6", "pilco", sigma, seed, pilco[-1]["mean"], ""))
             if sigma in apilco_sigmas:
                 relearn = (f"it{iterations}/vt{duration:g}/w{scn.apilco.warm_start_trials}/c{scn.apilco.confirm_trials}"
-                           + ("/keep" if scn.apilco.keep_data else ""))
+                           + ("/keep" if scn.apilco.keep_data else "")
+                           + (f"/f{scn.apilco.relearn_fresh_starts}" if scn.apilco.relearn_fresh_starts else ""))
                 apilco.append(cache.get(f"apilco/{key}/{relearn}", lambda: apilco_point(
                     base, scn, sigma, seed, trials=trials, iterations=iterations, duration=duration,
                     progress=progress)))
@@ -175,7 +176,8 @@ def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario
         curves = []
         for seed in seeds:
             base = bases[(BASE_SIGMA, seed)]
-            key = f"v{PROCEDURE}/curve/{base.tag}/warm{warm}/it{iterations}"
+            key = f"v{PROCEDURE}/curve/{base.tag}/warm{warm}/it{iterations}" + (
+                f"/f{scn.apilco.relearn_fresh_starts}" if warm and scn.apilco.relearn_fresh_starts else "")
             curves.append(cache.get(key, lambda: warm_start_curve(base, scn, warm, seed, iterations=iterations,
                                                                   progress=progress)))
             rows += [("fig7-7", f"warm{warm}", i, seed, c, k) for i, (c, k) in
