@@ -22,7 +22,8 @@ from ros2_pilco import __version__
 from ros2_pilco.core.gp import GPHyper, GPPosterior
 from ros2_pilco.core.persistence import (ArtifactError, DirectoryLock, Journal, load_artifact, load_dataset,
                                          save_artifact, save_dataset)
-from ros2_pilco.core.pilco import PilcoSession, Verdict, handover_index, judge_relearned, measurement_noise
+from ros2_pilco.core.pilco import (PilcoSession, Verdict, fresh_starts_note, handover_index, judge_relearned,
+                                    measurement_noise)
 from ros2_pilco.core.plants import make_plant, rollout_trial
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario
@@ -125,9 +126,7 @@ class TrialLog:
         if self.journal is not None:
             self.journal.append(rec)
         pred = f"  predicted {rec['predicted_cost']:7.3f}" if "predicted_cost" in rec else ""
-        if rec.get("policy_fresh_starts"):
-            pred += f" (best of the policy at hand and {rec['policy_fresh_starts']} fresh controller(s): " \
-                    f"{'a fresh one' if rec.get('policy_fresh') else 'the policy at hand'})"
+        pred += fresh_starts_note(rec.get("policy_fresh_starts", 0), rec.get("policy_fresh", False))
         if rec.get("policy_restarts"):
             pred += f" (after {rec['policy_restarts']} restart(s){', exploring' if rec.get('policy_explored') else ''})"
         self.progress(f"trial {rec['trial']:2d} [{kind:6s}] data {rec['data_points']:4d}  "

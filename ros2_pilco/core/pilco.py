@@ -144,6 +144,14 @@ def relearn_success(solved: bool | Sequence[bool], cost: float | Sequence[float]
     return bool(ok.size and ok.all()) and (not old_costs or float(costs.mean()) <= float(np.mean(old_costs)))
 
 
+def fresh_starts_note(fresh_starts: int, fresh: bool) -> str:
+    """Progress-line note on a search with relearning fresh starts (empty without any)."""
+    if not fresh_starts:
+        return ""
+    return (f" (best of the policy at hand and {fresh_starts} fresh controller(s): "
+            f"{'a fresh one' if fresh else 'the policy at hand'})")
+
+
 def judge_relearned(run_trial: Callable[[str], tuple[bool, float]], old_costs: Sequence[float],
                     confirm_trials: int) -> Verdict:
     """Run a new policy's trial(s) and judge it.
@@ -301,6 +309,14 @@ class PilcoSession:
                                    max_iter=ls.policy_iters, max_seconds=budget, progress=progress,
                                    should_stop=should_stop, obs_var=policy_input_variance(scn, self.sigma_pi))
 
+        def search_fresh(what: str):
+            """The search from a fresh controller (Eq. 4-1); None (logged) if it failed."""
+            try:
+                return search(initial_policy(scn, self.rng, self.sigma_pi).params)
+            except PolicySearchError as exc:
+                log.warning("%s failed: %s", what, exc)
+                return None
+
         try:
             res = search(self.policy.params)
         except PolicySearchError as exc:
@@ -309,10 +325,8 @@ class PilcoSession:
         seconds, restarts, explored, fresh = res.seconds, 0, False, False
         starts = self.relearn_fresh_starts(relearning)
         for k in range(starts):
-            try:
-                alt = search(initial_policy(scn, self.rng, self.sigma_pi).params)
-            except PolicySearchError as exc:
-                log.warning("relearning search from a fresh controller failed: %s", exc)
+            alt = search_fresh("relearning search from a fresh controller")
+            if alt is None:
                 break
             seconds += alt.seconds
             log.info("policy search: relearning, fresh controller %d of %d: predicted cost %.3f (best so far %.3f, "
@@ -327,10 +341,8 @@ class PilcoSession:
             if why is None:
                 break
             restarts += 1
-            try:
-                alt = search(initial_policy(scn, self.rng, self.sigma_pi).params)
-            except PolicySearchError as exc:
-                log.warning("restart of the policy search failed: %s", exc)
+            alt = search_fresh("restart of the policy search")
+            if alt is None:
                 break
             seconds += alt.seconds
             log.info("policy search: %s; predicted cost %.3f; restart %d from a fresh controller: %.3f",

@@ -53,7 +53,8 @@ from ros2_pilco.core.features import StateLayout
 from ros2_pilco.core.gp import GPPosterior
 from ros2_pilco.core.persistence import (ArtifactError, DirectoryLock, Journal, load_artifact, load_dataset,
                                          save_artifact, save_dataset)
-from ros2_pilco.core.pilco import PilcoSession, Verdict, handover_index, judge_relearned, model_arrays, with_sigma_pi
+from ros2_pilco.core.pilco import (PilcoSession, Verdict, fresh_starts_note, handover_index, judge_relearned,
+                                    model_arrays, with_sigma_pi)
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario
 from ros2_pilco.core.tracker import estimate_sigma, noise_changed
@@ -566,9 +567,7 @@ class LearnerNode(Node):
         self.policy = sess.policy
         restarted = f" after {res['restarts']} restart(s) from a fresh controller" if res.get("restarts") else ""
         restarted += ", exploring with it (learning stalled)" if res.get("explored") else ""
-        if res.get("fresh_starts"):
-            restarted += (f" (best of the policy at hand and {res['fresh_starts']} fresh controller(s): "
-                          f"{'a fresh one' if res.get('fresh') else 'the policy at hand'})")
+        restarted += fresh_starts_note(res.get("fresh_starts", 0), res.get("fresh", False))
         self.message = f"predicted cost {res.get('predicted_cost', float('nan')):.3f}{restarted}"
 
     # ================================================================ trials

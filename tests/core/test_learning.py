@@ -143,6 +143,32 @@ def _session_with_trial_costs(scn, costs, solved=()):
     return session
 
 
+def _stalled_session_with_a_model(scn):
+    """A second-order session stalled at 0.6 H, with a model from 40 random steps and one
+    policy search already run (the continued controller gets a head start on a fresh one)."""
+    from ros2_pilco.core.offline import SimulatedSystem, collect_random
+
+    session = _session_with_trial_costs(scn, [0.6 * scn.horizon] * 4)
+    assert session.stalled()
+    collect_random(session, SimulatedSystem(scn, np.random.default_rng(1)), 40)
+    session.train_model()
+    session.optimise_policy()
+    return session
+
+
+def _stalled_search(session, caplog):
+    """One policy search of a stalled session: (result, continued and fresh predictions from its log)."""
+    import logging
+    import re
+
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="ros2_pilco.core.pilco"):
+        res = session.optimise_policy()
+    continued, fresh = map(float, re.search(r"predicted cost ([-\d.]+); restart 1 from a fresh controller: "
+                                            r"([-\d.]+)", caplog.text).groups())
+    return res, continued, fresh
+
+
 def test_learning_counts_as_stalled_only_after_stall_trials_without_progress_or_success():
     """learning.stall_trials (3) / stall_tolerance (0.05), on the flagship CI run's trial costs
     that stayed at 25.6-26.4 from policy trial 7 on."""
@@ -210,10 +236,7 @@ def test_with_sigma_pi_changes_the_gp_controllers_noise_but_not_what_it_does():
 def test_a_stall_above_the_explore_fraction_runs_the_fresh_controllers_result(caplog):
     """learning.stall_explore_above (0.5 of H): a session stuck at a high cost explores with the
     fresh controller's search result even when the continued controller predicts less."""
-    import logging
-    import re
-
-    from ros2_pilco.core.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.offline import SimulatedSystem
     from ros2_pilco.core.scenario import load_scenario
 
     scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
@@ -224,18 +247,10 @@ def test_a_stall_above_the_explore_fraction_runs_the_fresh_controllers_result(ca
     never = scn.with_overrides({"learning.stall_explore_above": 1.0})
     assert not _session_with_trial_costs(never, [0.99 * h] * 4).explore_on_stall()
 
-    session = _session_with_trial_costs(scn, [0.6 * h] * 4)
-    assert session.stalled()
-    collect_random(session, SimulatedSystem(scn, np.random.default_rng(1)), 40)
-    session.train_model()
-    session.optimise_policy()  # the continued controller gets a head start on the fresh one
+    session = _stalled_session_with_a_model(scn)
     outcomes = set()
     for _ in range(4):
-        caplog.clear()
-        with caplog.at_level(logging.INFO, logger="ros2_pilco.core.pilco"):
-            res = session.optimise_policy()
-        continued, fresh = map(float, re.search(r"predicted cost ([-\d.]+); restart 1 from a fresh controller: "
-                                                r"([-\d.]+)", caplog.text).groups())
+        res, continued, fresh = _stalled_search(session, caplog)
         assert res["predicted_cost"] == pytest.approx(fresh, abs=1e-3)  # the fresh one, better or not
         assert res["explored"] == (fresh >= continued)
         assert ("explores with the fresh controller" in caplog.text) == res["explored"]
@@ -318,26 +333,14 @@ def test_a_stalled_session_does_not_explore_with_a_fresh_result_predicting_near_
     """A fresh controller whose search still predicts more than restart_above * H never left
     the flat part of the saturating cost: running it would explore nothing (RBF-10 seed 1 ran
     one predicting 39.99 of 40 and measured 39.99), so the better of the two predictions runs."""
-    import logging
-    import re
-
-    from ros2_pilco.core.offline import SimulatedSystem, collect_random
     from ros2_pilco.core.scenario import load_scenario
 
     scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
                                                         "learning.gp_restarts": 0, "learning.restart_above": 1e-9})
-    h = scn.horizon
-    session = _session_with_trial_costs(scn, [0.6 * h] * 4)
-    assert session.stalled() and session.explore_on_stall()
-    collect_random(session, SimulatedSystem(scn, np.random.default_rng(1)), 40)
-    session.train_model()
-    session.optimise_policy()
+    session = _stalled_session_with_a_model(scn)
+    assert session.explore_on_stall()
     for _ in range(3):
-        caplog.clear()
-        with caplog.at_level(logging.INFO, logger="ros2_pilco.core.pilco"):
-            res = session.optimise_policy()
-        continued, fresh = map(float, re.search(r"predicted cost ([-\d.]+); restart 1 from a fresh controller: "
-                                                r"([-\d.]+)", caplog.text).groups())
+        res, continued, fresh = _stalled_search(session, caplog)
         assert not res["explored"] and "explores" not in caplog.text
         assert res["predicted_cost"] == pytest.approx(min(continued, fresh), abs=1e-3)
         assert res["fresh"] == (fresh < continued)
