@@ -16,5 +16,5 @@ learning:
   # With the toolbox's 150 iterations the early searches of RBF-10 used all of them and were
   # still descending (predicted costs 36 -> 31 over five trials, seed 2; solved in 1 of 5
   # seeds within 15 trials). With 600, 4 of 5 seeds solved within 15 trials before the rollout fix
-  # of session 11, and 3 of 3 since (at policy trials 6, 12, 13; README, "Measured").
+  # of session 11, and 3 of 5 in session 15's round of all five (README, "Measured").
   policy_iters: 600
