@@ -10,6 +10,7 @@ the simulated loop in :mod:`ros2_pilco.core.offline` or the ROS learner node.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from typing import Any, Callable, NamedTuple, Sequence
@@ -304,14 +305,18 @@ class PilcoSession:
         scn, ls = self.scenario, self.scenario.learning
         budget = float(ls.policy_search_seconds if max_seconds is None else max_seconds)
 
-        def search(params):
+        def search(params, iters: int | None = None):
             return optimise_policy(params, self.model, scn.initial_state.mu0, scn.initial_state.sigma0, self.spec,
-                                   max_iter=ls.policy_iters, max_seconds=budget, progress=progress,
-                                   should_stop=should_stop, obs_var=policy_input_variance(scn, self.sigma_pi))
+                                   max_iter=ls.policy_iters if iters is None else iters, max_seconds=budget,
+                                   progress=progress, should_stop=should_stop,
+                                   obs_var=policy_input_variance(scn, self.sigma_pi))
 
-        def search_fresh(what: str):
-            """The search from a fresh controller (Eq. 4-1); None (logged) if it failed."""
+        def search_fresh(what: str, starts: int = 1):
+            """The search from a fresh controller (Eq. 4-1), or the best of ``starts`` screened
+            ones (:meth:`_screened_fresh_search`); None (logged) if it failed."""
             try:
+                if starts > 1:
+                    return self._screened_fresh_search(search, starts)
                 return search(initial_policy(scn, self.rng, self.sigma_pi).params)
             except PolicySearchError as exc:
                 log.warning("%s failed: %s", what, exc)
@@ -341,7 +346,8 @@ class PilcoSession:
             if why is None:
                 break
             restarts += 1
-            alt = search_fresh("restart of the policy search")
+            on_stall = stalled and restarts == 1
+            alt = search_fresh("restart of the policy search", ls.stall_fresh_starts if on_stall else 1)
             if alt is None:
                 break
             seconds += alt.seconds
@@ -361,6 +367,30 @@ class PilcoSession:
         return {"seconds": seconds, "predicted_cost": res.predicted_cost, "initial_cost": res.initial_cost,
                 "iterations": res.iterations, "evaluations": res.evaluations, "ok": True, "message": res.message,
                 "restarts": restarts, "explored": explored, "fresh": fresh, "fresh_starts": starts}
+
+    def _screened_fresh_search(self, search, starts: int):
+        """The best of ``starts`` searches from fresh controllers (Eq. 4-1): each runs
+        ``learning.stall_screen_iters`` iterations, the one predicting least the rest of
+        ``policy_iters``; its ``seconds`` are those of all of them.
+
+        What ends a stall is a fresh controller whose search finds a lower basin on the model
+        the stalled trials built (RBF-10, seeds 1 and 4 of session 15: one restart each,
+        predicting 27.6 and 15.5 against the stall's 30-35, solved two trials later). One fresh
+        start finds one basin; screening several costs less than running each in full.
+        """
+        ls = self.scenario.learning
+        tried = []
+        for k in range(starts):
+            res = search(initial_policy(self.scenario, self.rng, self.sigma_pi).params, ls.stall_screen_iters)
+            log.info("policy search: fresh controller %d of %d after %d iterations: predicted cost %.3f",
+                     k + 1, starts, ls.stall_screen_iters, res.predicted_cost)
+            tried.append(res)
+        best = min(tried, key=lambda r: r.predicted_cost)
+        rest = search(best.policy, ls.policy_iters - ls.stall_screen_iters)
+        return dataclasses.replace(rest, initial_cost=best.initial_cost,
+                                   iterations=best.iterations + rest.iterations,
+                                   evaluations=sum(r.evaluations for r in tried) + rest.evaluations,
+                                   seconds=sum(r.seconds for r in tried) + rest.seconds)
 
     def relearn_fresh_starts(self, relearning: bool) -> int:
         """Searches from fresh controllers (Eq. 4-1) beside the one from the policy at hand: in

@@ -219,6 +219,8 @@ class LearningSettings:
     stall_tolerance: float = 0.05  # solved, failed to lower the best earlier trial cost by this fraction
     stall_explore_above: float = 0.5  # a stall whose best trial costs more than this fraction of H runs
     # the fresh controller's search result even when it predicts more (exploration); 1: never
+    stall_fresh_starts: int = 1  # fresh controllers searched on a stall; with more than one, each runs
+    stall_screen_iters: int = 150  # this many iterations, and the lowest prediction runs the rest
 
     def __post_init__(self) -> None:
         for k in ("initial_random_trials", "max_trials", "gp_train_iters", "policy_iters",
@@ -236,6 +238,9 @@ class LearningSettings:
         check(0 <= self.stall_tolerance < 1, "stall_tolerance", "must be in [0, 1) (a fraction of the best cost)")
         check(0 <= self.stall_explore_above <= 1, "stall_explore_above",
               "must be in [0, 1] (a fraction of the cost's maximum; 1: never explore)")
+        check(self.stall_fresh_starts >= 1, "stall_fresh_starts", "must be >= 1")
+        check(self.stall_fresh_starts == 1 or 1 <= self.stall_screen_iters < self.policy_iters,
+              "stall_screen_iters", "must be in [1, policy_iters) when stall_fresh_starts > 1")
 
 
 @dataclass(frozen=True)

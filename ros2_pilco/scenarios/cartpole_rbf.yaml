@@ -18,3 +18,8 @@ learning:
   # seeds within 15 trials). With 600, 4 of 5 seeds solved within 15 trials before the rollout fix
   # of session 11, and 3 of 5 in session 15's round of all five (README, "Measured").
   policy_iters: 600
+  # A stall (three policy trials not lowering the best cost by 5 %) searches from three fresh
+  # controllers, 150 iterations each, and runs the rest of the 600 from the one predicting least:
+  # with one fresh search per stall, seeds 2 and 5 of session 15 stalled at 25-38 for 15 trials.
+  stall_fresh_starts: 3
+  stall_screen_iters: 150

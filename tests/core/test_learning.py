@@ -268,6 +268,39 @@ def test_a_stall_above_the_explore_fraction_runs_the_fresh_controllers_result(ca
     assert not session.trials[-1]["fresh"]  # consumed by the one trial that ran it
 
 
+def test_a_stall_screens_several_fresh_controllers_and_runs_the_rest_from_the_lowest(caplog):
+    """learning.stall_fresh_starts / stall_screen_iters: on a stall each of that many fresh
+    controllers runs the screening iterations; the one predicting least runs the rest of
+    policy_iters, and that result then competes with the continued search as a single one does."""
+    import logging
+    import re
+
+    from ros2_pilco.core.scenario import load_scenario
+
+    scn = load_scenario("second_order").with_overrides({
+        "learning.policy_iters": 4, "learning.gp_train_iters": 20, "learning.gp_restarts": 0,
+        "learning.stall_explore_above": 1.0, "learning.stall_fresh_starts": 3, "learning.stall_screen_iters": 1})
+    session = _stalled_session_with_a_model(scn)
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="ros2_pilco.core.pilco"):
+        res = session.optimise_policy()
+    screened = [float(v) for v in re.findall(r"fresh controller \d of 3 after 1 iterations: predicted cost ([-\d.]+)",
+                                             caplog.text)]
+    assert len(screened) == 3, caplog.text
+    continued, fresh = map(float, re.search(r"predicted cost ([-\d.]+); restart 1 from a fresh controller: "
+                                            r"([-\d.]+)", caplog.text).groups())
+    assert fresh <= min(screened) + 1e-3  # the rest of the iterations only lowered the screened best
+    assert res["restarts"] == 1
+    assert res["predicted_cost"] == pytest.approx(min(continued, fresh), abs=1e-3)
+    assert res["fresh"] == (fresh < continued)
+    # a search that is no stall restart (here: none at all) screens nothing
+    session.scenario = session.scenario.with_overrides({"learning.stall_trials": 0})
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="ros2_pilco.core.pilco"):
+        assert session.optimise_policy()["restarts"] == 0
+    assert "after 1 iterations" not in caplog.text
+
+
 def test_the_stall_count_restarts_after_a_trial_that_ran_a_fresh_controller():
     from ros2_pilco.core.scenario import load_scenario
 

@@ -274,7 +274,8 @@ def test_file_level_errors(tmp_path: Path) -> None:
 def test_cartpole_rbf_is_cartpole_with_the_classic_controller_and_a_larger_search_budget() -> None:
     base, rbf = _raw("cartpole"), _raw("cartpole_rbf")
     assert rbf["controller"] == {**base["controller"], "type": "rbf", "num_basis": 10}
-    assert rbf["learning"] == {**base["learning"], "policy_iters": 600}
+    assert rbf["learning"] == {**base["learning"], "policy_iters": 600, "stall_fresh_starts": 3,
+                               "stall_screen_iters": 150}
     for key in set(base) - {"name", "description", "controller", "learning"}:
         assert rbf[key] == base[key], key
 
