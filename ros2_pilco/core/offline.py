@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import platform
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -349,10 +350,28 @@ def run_learning(scn: Scenario, *, seed: int, trials: int | None = None, out: Pa
     return summarise(scn, seed, log_.records, log_.elapsed)
 
 
+def cpu_description(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
+    """The processor model and its widest vector extension (from Linux's ``cpuinfo``; else what
+    :mod:`platform` says). BLAS and XLA pick their kernels by it, so the same seed can give a
+    different run on another processor with the same package versions (docs/results.md)."""
+    try:
+        text = cpuinfo.read_text()
+    except OSError:
+        return platform.processor() or platform.machine() or "unknown"
+    first = text.split("\n\n", 1)[0].splitlines()  # the first processor's block
+    fields = {k.strip(): v.strip() for k, v in (line.split(":", 1) for line in first if ":" in line)}
+    name = " ".join(fields.get("model name", "").split())
+    flags = set(fields.get("flags", fields.get("Features", "")).split())
+    simd = next((f for f in ("avx512f", "avx2", "avx", "sse4_2", "asimd", "neon") if f in flags), "")
+    return ", ".join(v for v in (name or platform.machine(), simd) if v) or "unknown"
+
+
 def versions() -> dict[str, str]:
+    """The interpreter, numerical packages and processor a seeded run's figures depend on."""
     import scipy
 
-    out = {"numpy": np.__version__, "scipy": scipy.__version__}
+    out = {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
+           "cpu": cpu_description()}
     try:
         import jax
 

@@ -20,6 +20,7 @@ def test_second_order_system_reaches_its_target_via_the_cli(tmp_path, capsys):
     assert printed.count("[policy]") == 3 and "[random]" in printed  # one progress line per trial
     summary = json.loads((out / "summary.json").read_text())
     assert summary["solved"] and summary["first_solved_trial"] is not None
+    assert {"ros2_pilco", "python", "numpy", "scipy", "jax", "cpu"} <= set(summary["versions"])
     assert len(summary["costs"]) == 4 and summary["costs"][-1] < summary["costs"][0] / 2
     assert (out / "learning_curve.png").stat().st_size > 1000
     data, _ = load_dataset(out / "dataset.npz")
@@ -32,6 +33,19 @@ def test_second_order_system_reaches_its_target_via_the_cli(tmp_path, capsys):
     traj = rollout_trial(make_plant("second_order"), lambda y, t: policy.action(y), np.zeros(2), 40, 0.1,
                          None, None)
     assert abs(traj["states_true"][-1, 0] - 1.0) < 0.1
+
+
+def test_the_summary_names_the_processor_and_its_vector_extension(tmp_path):
+    from ros2_pilco.core.offline import cpu_description
+
+    x86 = tmp_path / "x86"
+    x86.write_text("processor\t: 0\nmodel name\t: Intel(R)  Xeon(R) Gold\nflags\t\t: fpu sse4_2 avx avx2\n\n"
+                   "processor\t: 1\nmodel name\t: other\nflags\t\t: avx512f\n")
+    assert cpu_description(x86) == "Intel(R) Xeon(R) Gold, avx2"  # the first processor's block only
+    arm = tmp_path / "arm"
+    arm.write_text("processor\t: 0\nFeatures\t: fp asimd evtstrm\n")
+    assert cpu_description(arm).endswith(", asimd")
+    assert cpu_description(tmp_path / "missing")  # no cpuinfo: what platform says, never empty
 
 
 def test_learn_rejects_bad_scenario_with_a_clear_error(tmp_path, capsys):
