@@ -21,5 +21,6 @@ learning:
   # A stall (three policy trials not lowering the best cost by 5 %) searches from three fresh
   # controllers, 150 iterations each, and runs the rest of the 600 from the one predicting least:
   # with one fresh search per stall, seeds 2 and 5 of session 15 stalled at 25-38 for 15 trials.
+  # With three, session 17 solved 4 of 5 seeds (1-4 at policy trials 10, 8, 6, 11; README).
   stall_fresh_starts: 3
   stall_screen_iters: 150
