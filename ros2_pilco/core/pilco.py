@@ -305,9 +305,10 @@ class PilcoSession:
         scn, ls = self.scenario, self.scenario.learning
         budget = float(ls.policy_search_seconds if max_seconds is None else max_seconds)
 
-        def search(params, iters: int | None = None):
+        def search(params, iters: int | None = None, seconds: float | None = None):
             return optimise_policy(params, self.model, scn.initial_state.mu0, scn.initial_state.sigma0, self.spec,
-                                   max_iter=ls.policy_iters if iters is None else iters, max_seconds=budget,
+                                   max_iter=ls.policy_iters if iters is None else iters,
+                                   max_seconds=budget if seconds is None else seconds,
                                    progress=progress, should_stop=should_stop,
                                    obs_var=policy_input_variance(scn, self.sigma_pi))
 
@@ -316,7 +317,7 @@ class PilcoSession:
             ones (:meth:`_screened_fresh_search`); None (logged) if it failed."""
             try:
                 if starts > 1:
-                    return self._screened_fresh_search(search, starts)
+                    return self._screened_fresh_search(search, starts, budget)
                 return search(initial_policy(scn, self.rng, self.sigma_pi).params)
             except PolicySearchError as exc:
                 log.warning("%s failed: %s", what, exc)
@@ -368,10 +369,11 @@ class PilcoSession:
                 "iterations": res.iterations, "evaluations": res.evaluations, "ok": True, "message": res.message,
                 "restarts": restarts, "explored": explored, "fresh": fresh, "fresh_starts": starts}
 
-    def _screened_fresh_search(self, search, starts: int):
+    def _screened_fresh_search(self, search, starts: int, budget: float):
         """The best of ``starts`` searches from fresh controllers (Eq. 4-1): each runs
         ``learning.stall_screen_iters`` iterations, the one predicting least the rest of
-        ``policy_iters``; its ``seconds`` are those of all of them.
+        ``policy_iters``; its ``seconds`` are those of all of them, and together they keep to
+        the one wall-time ``budget`` of a search (0: none).
 
         What ends a stall is a fresh controller whose search finds a lower basin on the model
         the stalled trials built (RBF-10, seeds 1 and 4 of session 15: one restart each,
@@ -379,14 +381,18 @@ class PilcoSession:
         start finds one basin; screening several costs less than running each in full.
         """
         ls = self.scenario.learning
-        tried = []
+        tried: list = []
+
+        def left() -> float:  # what is left of the budget (spent: the search stops at its first evaluations)
+            return max(budget - sum(r.seconds for r in tried), 1e-9) if budget > 0 else 0.0
+
         for k in range(starts):
-            res = search(initial_policy(self.scenario, self.rng, self.sigma_pi).params, ls.stall_screen_iters)
+            res = search(initial_policy(self.scenario, self.rng, self.sigma_pi).params, ls.stall_screen_iters, left())
             log.info("policy search: fresh controller %d of %d after %d iterations: predicted cost %.3f",
-                     k + 1, starts, ls.stall_screen_iters, res.predicted_cost)
+                     k + 1, starts, res.iterations, res.predicted_cost)
             tried.append(res)
         best = min(tried, key=lambda r: r.predicted_cost)
-        rest = search(best.policy, ls.policy_iters - ls.stall_screen_iters)
+        rest = search(best.policy, ls.policy_iters - ls.stall_screen_iters, left())
         return dataclasses.replace(rest, initial_cost=best.initial_cost,
                                    iterations=best.iterations + rest.iterations,
                                    evaluations=sum(r.evaluations for r in tried) + rest.evaluations,

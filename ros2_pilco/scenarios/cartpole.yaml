@@ -83,7 +83,7 @@ learning:                     # Algorithm 3.1
                               # unless the fresh result predicts more than restart_above of H
   stall_fresh_starts: 1       # fresh controllers searched on a stall; with more than one, each runs
   stall_screen_iters: 150     # this many iterations and the one predicting least runs the rest
-                              # of policy_iters (cartpole_rbf: 3 of 150)
+                              # of policy_iters, all within one policy_search_seconds (cartpole_rbf: 3 of 150)
 
 success:                      # "solved": over the last second of a trial ...
   window: 1.0                 # s

@@ -315,6 +315,35 @@ def test_a_stall_screens_several_fresh_controllers_and_runs_the_rest_from_the_lo
     assert "after 1 iterations" not in caplog.text
 
 
+def test_the_screened_fresh_searches_share_one_wall_time_budget(monkeypatch):
+    """With learning.policy_search_seconds > 0 the screens and the continuation of a stall's
+    screened search get what the earlier ones left of one budget, not a budget each."""
+    from ros2_pilco.core import policy_search
+    from ros2_pilco.core.scenario import load_scenario
+
+    scn = load_scenario("second_order").with_overrides({
+        "learning.policy_iters": 4, "learning.gp_train_iters": 20, "learning.gp_restarts": 0,
+        "learning.stall_explore_above": 1.0, "learning.stall_fresh_starts": 3, "learning.stall_screen_iters": 1,
+        "learning.policy_search_seconds": 1e-4})
+    session = _stalled_session_with_a_model(scn)
+    calls = []
+
+    def spy(*args, **kwargs):
+        res = real(*args, **kwargs)
+        calls.append((kwargs["max_seconds"], res.seconds))
+        return res
+
+    real = policy_search.optimise_policy
+    monkeypatch.setattr(policy_search, "optimise_policy", spy)  # the session imports it at each call
+    res = session.optimise_policy()
+    assert res["restarts"] == 1 and len(calls) == 5  # the continued search, three screens, the continuation
+    assert calls[0][0] == calls[1][0] == 1e-4  # the continued search and the first screen: the whole budget
+    for i in range(2, 5):
+        spent = sum(sec for _, sec in calls[1:i])
+        assert calls[i][0] == pytest.approx(max(1e-4 - spent, 1e-9))
+    assert calls[4][0] < 1e-4
+
+
 def test_the_stall_count_restarts_after_a_trial_that_ran_a_fresh_controller():
     from ros2_pilco.core.scenario import load_scenario
 
