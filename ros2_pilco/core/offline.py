@@ -352,8 +352,8 @@ def run_learning(scn: Scenario, *, seed: int, trials: int | None = None, out: Pa
 
 def cpu_description(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
     """The processor model and its widest vector extension (from Linux's ``cpuinfo``; else what
-    :mod:`platform` says). BLAS and XLA pick their kernels by it, so the same seed can give a
-    different run on another processor with the same package versions (docs/results.md)."""
+    :mod:`platform` says). With the same package versions a seed gave different runs on two
+    machines, most likely through the kernels BLAS and XLA pick for the processor (docs/results.md)."""
     try:
         text = cpuinfo.read_text()
     except OSError:
