@@ -31,16 +31,30 @@ _domain_counter = itertools.count()
 
 
 def allocate_domain_id() -> int:
-    """A domain id unique to this test (1..200, away from the default 0).
+    """A domain id unique to this test (in :func:`domain_range`, away from the default 0).
 
     pytest-xdist workers (``PYTEST_XDIST_WORKER`` = gw0, gw1, ...) draw from disjoint
     ranges, so tests running side by side never share a domain; the process id spreads
     separate pytest runs over the range.
     """
+    low, high = domain_range()
     workers = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
     worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").lstrip("gw") or 0) % workers
-    span = 200 // workers
-    return 1 + worker * span + (os.getpid() * 7 + next(_domain_counter)) % span
+    span = max(1, (high - low + 1) // workers)
+    return low + worker * span + (os.getpid() * 7 + next(_domain_counter)) % span
+
+
+def domain_range() -> tuple[int, int]:
+    """The domain ids tests may use: ``ROS2_PILCO_TEST_DOMAINS=low-high`` (default 1-200), so
+    test runs side by side on one machine can be given disjoint ranges."""
+    text = os.environ.get("ROS2_PILCO_TEST_DOMAINS", "1-200")
+    try:
+        low, high = (int(v) for v in text.split("-"))
+    except ValueError:
+        raise ValueError(f"ROS2_PILCO_TEST_DOMAINS={text!r}: expected low-high, e.g. 1-200") from None
+    if not 0 <= low <= high <= 232:
+        raise ValueError(f"ROS2_PILCO_TEST_DOMAINS={text!r}: ids must satisfy 0 <= low <= high <= 232")
+    return low, high
 
 
 def ros_environment(tmp: Path, domain_id: int) -> dict[str, str]:
