@@ -12,7 +12,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ros2_pilco.core.scenario import load_scenario
+from ros2_pilco.core.config.scenario import load_scenario
 
 
 def _emit(record: dict[str, Any], text: str) -> None:
@@ -35,8 +35,8 @@ def _cartpole_data(n: int, rng: np.random.Generator, controller: str = "rbf", ba
     The session's policy is a fresh ``controller`` with ``basis`` basis functions (the issue's
     reference set-up is RBF-10; the cart-pole scenario's default is GP-100).
     """
-    from ros2_pilco.core.offline import SimulatedSystem, collect_random
-    from ros2_pilco.core.pilco import PilcoSession
+    from ros2_pilco.core.learning.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.learning.session import PilcoSession
 
     scn = load_scenario("cartpole").with_overrides({"controller.type": controller, "controller.num_basis": basis})
     session = PilcoSession(scn, rng=rng)
@@ -47,9 +47,9 @@ def _cartpole_data(n: int, rng: np.random.Generator, controller: str = "rbf", ba
 def bench_rollout(n: int, repeat: int, controller: str = "rbf", basis: int = 10) -> None:
     import jax.numpy as jnp
 
-    from ros2_pilco.core import controllers
-    from ros2_pilco.core.gp import GPHyper, posterior
-    from ros2_pilco.core.policy_search import value_and_grad_fn
+    from ros2_pilco.core.policy import controllers
+    from ros2_pilco.core.gp.model import GPHyper, posterior
+    from ros2_pilco.core.policy.search import value_and_grad_fn
 
     rng = np.random.default_rng(0)
     scn, session, X, Y = _cartpole_data(n, rng, controller, basis)
@@ -73,7 +73,7 @@ def bench_rollout(n: int, repeat: int, controller: str = "rbf", basis: int = 10)
 
 
 def bench_gp_training(n: int, repeat: int, max_iter: int) -> None:
-    from ros2_pilco.core.gp_training import train_gp
+    from ros2_pilco.core.gp.training import train_gp
 
     rng = np.random.default_rng(1)
     _, _, X, Y = _cartpole_data(n, rng)
@@ -89,7 +89,7 @@ def bench_gp_training(n: int, repeat: int, max_iter: int) -> None:
 
 
 def bench_policy_action(repeat: int) -> None:
-    from ros2_pilco.core.pilco import PilcoSession
+    from ros2_pilco.core.learning.session import PilcoSession
 
     scn = load_scenario("cartpole")
     for kind, basis in (("rbf", 10), ("gp", 10), ("gp", 100)):

@@ -14,7 +14,7 @@ from typing import Sequence
 
 
 def _scenario(args: argparse.Namespace):
-    from ros2_pilco.core.scenario import load_scenario
+    from ros2_pilco.core.config.scenario import load_scenario
 
     scn = load_scenario(args.scenario)
     overrides = dict(kv.split("=", 1) for kv in (args.set or []))
@@ -22,7 +22,7 @@ def _scenario(args: argparse.Namespace):
 
 
 def cmd_learn(args: argparse.Namespace) -> int:
-    from ros2_pilco.core.offline import run_learning
+    from ros2_pilco.core.learning.offline import run_learning
     from ros2_pilco.plots import learning_curve
 
     scn = _scenario(args)
@@ -45,7 +45,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
 
 
 def cmd_adapt(args: argparse.Namespace) -> int:
-    from ros2_pilco.core.adaptive import run_adaptive
+    from ros2_pilco.core.learning.adaptive import run_adaptive
     from ros2_pilco.plots import adaptation
 
     scn = _scenario(args)

@@ -53,7 +53,7 @@
     consecutive: 1                # samples in a row the rule must hold before it fires
     sigma_pi: 0.0                 # sigma_eps,pi of Eq. (7-4); 0.0: take it from the received model
     normalise_residuals: true     # divide residuals by sqrt(1 + sum_k (I+J)^2): the prediction input is a
-                                  # measurement, not the true state (core/residuals.py)
+                                  # measurement, not the true state (core/apilco/residuals.py)
     retrain.service: learner/retrain   # Retrain service called when the rule fires (relative name)
     retrain.cooldown: 30.0        # minimum wall s between retrain requests
     retrain.variance_trial: false # ask the learner for a zero-input variance trial first (Eq. 7-5)

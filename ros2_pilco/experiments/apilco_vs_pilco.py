@@ -24,14 +24,14 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ros2_pilco.core.adaptive import variance_trial
+from ros2_pilco.core.learning.adaptive import variance_trial
 from ros2_pilco.core.backend import enable_jax_x64
-from ros2_pilco.core.noise import NoiseSchedule
-from ros2_pilco.core.dataset import Dataset
-from ros2_pilco.core.offline import SimulatedSystem, TrialLog, initial_trials, relearning_iterations
-from ros2_pilco.core.pilco import PilcoSession
-from ros2_pilco.core.policy import Policy
-from ros2_pilco.core.scenario import Scenario
+from ros2_pilco.core.sim.noise import NoiseSchedule
+from ros2_pilco.core.storage.dataset import Dataset
+from ros2_pilco.core.learning.offline import SimulatedSystem, TrialLog, initial_trials, relearning_iterations
+from ros2_pilco.core.learning.session import PilcoSession
+from ros2_pilco.core.policy.deployable import Policy
+from ros2_pilco.core.config.scenario import Scenario
 from ros2_pilco.experiments.common import QUICK_LEARNING, Learned, Progress, ResultCache
 from ros2_pilco.experiments.common import evaluate_policy, summary_header, write_csv, write_json
 from ros2_pilco.experiments.noise_study import BASE_SIGMA, EVAL_SEED, learned_controllers, learning_scenario

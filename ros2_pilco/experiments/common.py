@@ -28,17 +28,17 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from ros2_pilco.core.cost import point_cost
-from ros2_pilco.core.dataset import Dataset
-from ros2_pilco.core.gp import GPHyper, GPPosterior
-from ros2_pilco.core.noise import NoiseSchedule
-from ros2_pilco.core import offline
-from ros2_pilco.core.offline import SimulatedSystem, save_policy_and_model, versions
-from ros2_pilco.core.persistence import load_artifact, load_dataset, save_dataset
-from ros2_pilco.core.pilco import PilcoSession, cost_spec, policy_input_variance, rollout_spec
-from ros2_pilco.core.policy import Policy
-from ros2_pilco.core.scenario import Scenario
-from ros2_pilco.core.trig import wrap_to_pi
+from ros2_pilco.core.prediction.cost import point_cost
+from ros2_pilco.core.storage.dataset import Dataset
+from ros2_pilco.core.gp.model import GPHyper, GPPosterior
+from ros2_pilco.core.sim.noise import NoiseSchedule
+from ros2_pilco.core.learning import offline
+from ros2_pilco.core.learning.offline import SimulatedSystem, save_policy_and_model, versions
+from ros2_pilco.core.storage.persistence import load_artifact, load_dataset, save_dataset
+from ros2_pilco.core.learning.session import PilcoSession, cost_spec, policy_input_variance, rollout_spec
+from ros2_pilco.core.policy.deployable import Policy
+from ros2_pilco.core.config.scenario import Scenario
+from ros2_pilco.core.prediction.trig import wrap_to_pi
 
 log = logging.getLogger(__name__)
 
@@ -137,7 +137,7 @@ def learn(scn: Scenario, seed: int, progress: Progress) -> tuple[PilcoSession, l
 
 def predicted_means(policy: Policy, model: GPPosterior, scn: Scenario) -> np.ndarray:
     """Mean of the moment-matching long-term prediction [H+1, D] (Eq. (3-9), NumPy)."""
-    from ros2_pilco.core.rollout import propagate
+    from ros2_pilco.core.prediction.rollout import propagate
 
     spec, noise = rollout_spec(scn), policy_input_variance(scn, policy.sigma_pi)
     m, s = scn.initial_state.mu0, scn.initial_state.sigma0

@@ -22,9 +22,9 @@ MODES = ("one_at_a_time", "batched", "multiprocess")
 
 
 def _data(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    from ros2_pilco.core.offline import SimulatedSystem, collect_random
-    from ros2_pilco.core.pilco import PilcoSession
-    from ros2_pilco.core.scenario import load_scenario
+    from ros2_pilco.core.learning.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.learning.session import PilcoSession
+    from ros2_pilco.core.config.scenario import load_scenario
 
     scn = load_scenario("cartpole")
     rng = np.random.default_rng(seed)
@@ -35,7 +35,7 @@ def _train_one_output(args: tuple[np.ndarray, np.ndarray, int]) -> float:
     from ros2_pilco.core.backend import enable_jax_x64
 
     enable_jax_x64()
-    from ros2_pilco.core.gp_training import train_gp
+    from ros2_pilco.core.gp.training import train_gp
 
     X, y, max_iter = args
     train_gp(X, y[:, None], rng=np.random.default_rng(0), restarts=0, max_iter=max_iter)
@@ -44,7 +44,7 @@ def _train_one_output(args: tuple[np.ndarray, np.ndarray, int]) -> float:
 
 def time_training(mode: str, X: np.ndarray, Y: np.ndarray, max_iter: int, pool: ProcessPoolExecutor | None) -> float:
     """Wall seconds of one training run (compilation for this n excluded by a warm-up run)."""
-    from ros2_pilco.core.gp_training import train_gp
+    from ros2_pilco.core.gp.training import train_gp
 
     if mode == "multiprocess":
         assert pool is not None

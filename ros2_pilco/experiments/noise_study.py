@@ -27,7 +27,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ros2_pilco.core.backend import enable_jax_x64
-from ros2_pilco.core.scenario import Scenario, load_scenario
+from ros2_pilco.core.config.scenario import Scenario, load_scenario
 from ros2_pilco.experiments.common import QUICK_LEARNING, Learned, Progress, ResultCache, cached_learning, digest
 from ros2_pilco.experiments.common import evaluate_policy, scenario_with, summary_header
 from ros2_pilco.experiments.common import trend, write_csv, write_json
@@ -180,7 +180,7 @@ STYLES = {0.01: ("tab:blue", "-"), 0.04: ("tab:green", "-."), 0.06: ("tab:red", 
 
 
 def _noise_samples(study: NoiseStudy, value: float, n: int = 100_000) -> np.ndarray:
-    from ros2_pilco.core.noise import make_noise
+    from ros2_pilco.core.sim.noise import make_noise
 
     layer, sigma = study.noise(value)
     return make_noise(study.kind, sigma, **layer["noise.params"]).sample(np.random.default_rng(0), n)

@@ -35,11 +35,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt64MultiArray
 
-from ros2_pilco.core.features import StateLayout
-from ros2_pilco.core.gp import GPPosterior, check_posterior
-from ros2_pilco.core.persistence import FORMAT_VERSION
-from ros2_pilco.core.plants import PLANTS
-from ros2_pilco.core.policy import Policy
+from ros2_pilco.core.prediction.features import StateLayout
+from ros2_pilco.core.gp.model import GPPosterior, check_posterior
+from ros2_pilco.core.storage.persistence import FORMAT_VERSION
+from ros2_pilco.core.sim.plants import PLANTS
+from ros2_pilco.core.policy.deployable import Policy
 from ros2_pilco_msgs.msg import GPModel, NamedArray
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
 

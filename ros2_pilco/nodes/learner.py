@@ -47,17 +47,17 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64MultiArray
 from std_srvs.srv import Trigger
 
-from ros2_pilco.core import residuals
-from ros2_pilco.core.dataset import Dataset
-from ros2_pilco.core.features import StateLayout
-from ros2_pilco.core.gp import GPPosterior
-from ros2_pilco.core.persistence import (ArtifactError, DirectoryLock, Journal, load_artifact, load_dataset,
+from ros2_pilco.core.apilco import residuals
+from ros2_pilco.core.storage.dataset import Dataset
+from ros2_pilco.core.prediction.features import StateLayout
+from ros2_pilco.core.gp.model import GPPosterior
+from ros2_pilco.core.storage.persistence import (ArtifactError, DirectoryLock, Journal, load_artifact, load_dataset,
                                          save_artifact, save_dataset)
-from ros2_pilco.core.pilco import (PilcoSession, Verdict, fresh_starts_note, handover_index, judge_relearned,
+from ros2_pilco.core.learning.session import (PilcoSession, Verdict, fresh_starts_note, handover_index, judge_relearned,
                                     model_arrays, with_sigma_pi)
-from ros2_pilco.core.policy import Policy
-from ros2_pilco.core.scenario import Scenario
-from ros2_pilco.core.tracker import estimate_sigma, noise_changed
+from ros2_pilco.core.policy.deployable import Policy
+from ros2_pilco.core.config.scenario import Scenario
+from ros2_pilco.core.apilco.tracker import estimate_sigma, noise_changed
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.params import ParameterError, ParamSpec, ParamWatcher, declare, declare_scenario
 from ros2_pilco.nodes.runtime import run_node

@@ -24,8 +24,8 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from ros2_pilco.core import residuals
-from ros2_pilco.core.tracker import TrackerConfig, VarianceTracker
+from ros2_pilco.core.apilco import residuals
+from ros2_pilco.core.apilco.tracker import TrackerConfig, VarianceTracker
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare, declare_scenario
 from ros2_pilco.nodes.runtime import run_node
@@ -69,7 +69,7 @@ class MonitorNode(Node):
             ParamSpec("consecutive", 1, "samples in a row the rule must hold before it fires", 1, 100000),
             ParamSpec("sigma_pi", 0.0, "sigma_eps,pi in Eq. (7-4); 0: take it from the received model", 0.0, 100.0),
             ParamSpec("normalise_residuals", True, "divide residuals by sqrt(1 + sum_k (I+J)^2) before tracking "
-                      "(measured, not true, prediction inputs; see core/residuals.py)"),
+                      "(measured, not true, prediction inputs; see core/apilco/residuals.py)"),
             ParamSpec("retrain.enabled", bool(a.enabled), "call the learner's retrain service when the rule fires"),
             ParamSpec("retrain.service", "learner/retrain", "Retrain service to call (relative to the namespace)"),
             ParamSpec("retrain.cooldown", 30.0, "minimum wall seconds between retrain requests", 0.0, 1e6),

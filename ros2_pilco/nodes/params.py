@@ -27,7 +27,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 if TYPE_CHECKING:
-    from ros2_pilco.core.scenario import Scenario
+    from ros2_pilco.core.config.scenario import Scenario
 
 Values = dict[str, Any]
 
@@ -103,7 +103,7 @@ def declare(node: Node, specs: Sequence[ParamSpec]) -> Values:
 def declare_scenario(node: Node) -> "Scenario":
     """Declare the read-only ``scenario`` parameter (a name or YAML path) and load it; a missing
     or invalid file is a :class:`ParameterError` with the loader's message."""
-    from ros2_pilco.core.scenario import load_scenario
+    from ros2_pilco.core.config.scenario import load_scenario
 
     name = declare(node, [ParamSpec("scenario", "cartpole", "scenario name or YAML path (read-only)",
                                     read_only=True)])["scenario"]

@@ -39,8 +39,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt64MultiArray
 from std_srvs.srv import Trigger
 
-from ros2_pilco.core.noise import NOISE_KINDS, NoiseModel, NoiseSchedule, make_noise
-from ros2_pilco.core.plants import make_plant, simulate_step
+from ros2_pilco.core.sim.noise import NOISE_KINDS, NoiseModel, NoiseSchedule, make_noise
+from ros2_pilco.core.sim.plants import make_plant, simulate_step
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare, declare_scenario
 from ros2_pilco.nodes.runtime import run_node

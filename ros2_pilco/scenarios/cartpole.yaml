@@ -13,7 +13,7 @@ plant:
   state_names: [x, x_dot, theta_dot, theta]
   angle_idx: [3]              # GP inputs use sin/cos of theta (Eq. 4-11, appendix A-1)
   control_dim: 1              # horizontal force on the cart, N
-  params:                     # Eqs. (4-7), (4-8); names as in ros2_pilco.core.plants
+  params:                     # Eqs. (4-7), (4-8); names as in ros2_pilco.core.sim.plants
     m1: 0.5                   # cart mass, kg
     m2: 0.5                   # pole mass, kg
     l: 0.5                    # pole length, m

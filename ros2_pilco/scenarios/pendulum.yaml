@@ -1,6 +1,6 @@
 # Swing-up of a torque-limited pendulum about a fixed pivot. Not a thesis scenario: the
 # settings follow the pendulum benchmark of the PILCO literature (Deisenroth, 2010) and are
-# our own choices, documented here. Plant (ros2_pilco.core.plants.Pendulum): point mass m at
+# our own choices, documented here. Plant (ros2_pilco.core.sim.plants.Pendulum): point mass m at
 # distance l, m l^2 theta_ddot = u - b theta_dot - m g l sin theta.
 # Angle measured anti-clockwise from hanging down; upright is theta = pi (+ 2 k pi).
 name: pendulum
@@ -16,7 +16,7 @@ plant:
   state_names: [theta_dot, theta]
   angle_idx: [1]
   control_dim: 1              # torque at the pivot, N m
-  params:                     # names as in ros2_pilco.core.plants
+  params:                     # names as in ros2_pilco.core.sim.plants
     m: 1.0                    # kg
     l: 1.0                    # m
     b: 0.01                   # viscous friction, N m s/rad

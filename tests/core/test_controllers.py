@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from ros2_pilco.core import controllers as C
+from ros2_pilco.core.policy import controllers as C
 from ros2_pilco.core.backend import enable_jax_x64
 
 N_MC = 200_000
@@ -210,7 +210,8 @@ def test_search_bounds_hold_exactly_the_log_length_scales():
 def test_runtime_modules_do_not_import_jax():
     code = (
         "import sys, numpy as np\n"
-        "from ros2_pilco.core import controllers as C, gp, gp_moments, sparse\n"
+        "from ros2_pilco.core.policy import controllers as C\n"
+        "from ros2_pilco.core.gp import model, moments, sparse\n"
         "p = C.init_gp_controller(4, np.zeros(2), np.eye(2), 1, np.random.default_rng(0))\n"
         "C.act(p, np.zeros(2)); C.moments(p, np.zeros(2), np.eye(2))\n"
         "assert 'jax' not in sys.modules, 'jax was imported'\n"

@@ -1,4 +1,4 @@
-"""Tests for ros2_pilco.core.cost: saturating cost and its Gaussian expectation (Section 3-3-3)."""
+"""Tests for ros2_pilco.core.prediction.cost: saturating cost and its Gaussian expectation (Section 3-3-3)."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from ros2_pilco.core.backend import enable_jax_x64
-from ros2_pilco.core.cost import CostSpec, cartpole_cost, expected_cost, point_cost, quadratic_target_cost
-from ros2_pilco.core.trig import augment
+from ros2_pilco.core.prediction.cost import CostSpec, cartpole_cost, expected_cost, point_cost, quadratic_target_cost
+from ros2_pilco.core.prediction.trig import augment
 
 N_MC = 200_000
 Z = 5.0  # tolerance in standard errors (seeded, so deterministic)

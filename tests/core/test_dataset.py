@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ros2_pilco.core.dataset import Dataset, gp_inputs, input_dim
+from ros2_pilco.core.storage.dataset import Dataset, gp_inputs, input_dim
 
 
 def _trial(rng: np.random.Generator, h: int, d: int, f: int) -> tuple[np.ndarray, np.ndarray]:

@@ -9,14 +9,14 @@ import pytest
 from scipy.stats import multivariate_normal
 
 from ros2_pilco.core.backend import enable_jax_x64
-from ros2_pilco.core.gp import GPHyper, GPPosterior, NumericalError, posterior, predict, se_kernel
-from ros2_pilco.core.sparse import fitc_nlml, fitc_posterior, make_posterior, optimise_pseudo_inputs
+from ros2_pilco.core.gp.model import GPHyper, GPPosterior, NumericalError, posterior, predict, se_kernel
+from ros2_pilco.core.gp.sparse import fitc_nlml, fitc_posterior, make_posterior, optimise_pseudo_inputs
 
 enable_jax_x64()
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from ros2_pilco.core import gp_training  # noqa: E402
+from ros2_pilco.core.gp import training as gp_training  # noqa: E402
 
 
 def _data(rng: np.random.Generator, n: int = 40, d: int = 3, noise: float = 0.05):
@@ -303,9 +303,9 @@ def test_analytic_objective_is_nan_where_the_cholesky_fails():
 
 
 def test_training_modes_agree_on_cartpole_data():
-    from ros2_pilco.core.offline import SimulatedSystem, collect_random
-    from ros2_pilco.core.pilco import PilcoSession
-    from ros2_pilco.core.scenario import load_scenario
+    from ros2_pilco.core.learning.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.learning.session import PilcoSession
+    from ros2_pilco.core.config.scenario import load_scenario
 
     scn = load_scenario("cartpole")
     rng = np.random.default_rng(14)

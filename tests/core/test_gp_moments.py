@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from ros2_pilco.core.backend import enable_jax_x64
-from ros2_pilco.core.gp import GPHyper, GPPosterior, posterior, predict
-from ros2_pilco.core.gp_moments import gp_moments
+from ros2_pilco.core.gp.model import GPHyper, GPPosterior, posterior, predict
+from ros2_pilco.core.gp.moments import gp_moments
 
 enable_jax_x64()
 import jax  # noqa: E402

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from ros2_pilco.core.lbfgs_batched import minimise_batched
+from ros2_pilco.core.gp.lbfgs_batched import minimise_batched
 
 
 def _rosenbrock(x: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from ros2_pilco.cli import main as cli_main
-from ros2_pilco.core.persistence import load_artifact, load_dataset
-from ros2_pilco.core.policy import Policy
+from ros2_pilco.core.storage.persistence import load_artifact, load_dataset
+from ros2_pilco.core.policy.deployable import Policy
 
 
 @pytest.mark.slow
@@ -28,7 +28,7 @@ def test_second_order_system_reaches_its_target_via_the_cli(tmp_path, capsys):
     arrays, meta = load_artifact(out / "policy.npz", "policy")
     policy = Policy.from_arrays(arrays, meta)
     # the shipped policy drives the true plant to x = 1 (checked independently of the run)
-    from ros2_pilco.core.plants import make_plant, rollout_trial
+    from ros2_pilco.core.sim.plants import make_plant, rollout_trial
 
     traj = rollout_trial(make_plant("second_order"), lambda y, t: policy.action(y), np.zeros(2), 40, 0.1,
                          None, None)
@@ -36,7 +36,7 @@ def test_second_order_system_reaches_its_target_via_the_cli(tmp_path, capsys):
 
 
 def test_the_summary_names_the_processor_and_its_vector_extension(tmp_path):
-    from ros2_pilco.core.offline import cpu_description
+    from ros2_pilco.core.learning.offline import cpu_description
 
     x86 = tmp_path / "x86"
     x86.write_text("processor\t: 0\nmodel name\t: Intel(R)  Xeon(R) Gold\nflags\t\t: fpu sse4_2 avx avx2\n\n"
@@ -56,7 +56,7 @@ def test_learn_rejects_bad_scenario_with_a_clear_error(tmp_path, capsys):
 
 
 def test_handover_prefers_the_last_success_then_the_cheapest_or_in_relearning_the_last_eligible_policy():
-    from ros2_pilco.core.pilco import handover_index
+    from ros2_pilco.core.learning.session import handover_index
 
     assert handover_index([]) is None
     # a first session: every policy is eligible
@@ -70,7 +70,7 @@ def test_handover_prefers_the_last_success_then_the_cheapest_or_in_relearning_th
 
 
 def test_a_relearned_policy_succeeds_only_at_no_more_than_the_old_policys_cost():
-    from ros2_pilco.core.pilco import relearn_success
+    from ros2_pilco.core.learning.session import relearn_success
 
     assert relearn_success(True, 14.0, [15.0, 16.0]) and not relearn_success(True, 16.0, [15.0, 16.0])
     assert not relearn_success(False, 1.0, [15.0])
@@ -93,7 +93,7 @@ def _scripted(results):
 
 
 def test_a_relearned_policy_must_pass_its_confirmation_trials():
-    from ros2_pilco.core.pilco import Verdict, judge_relearned
+    from ros2_pilco.core.learning.session import Verdict, judge_relearned
 
     old = [15.0, 16.0]  # the old policy's warm-start trials: mean 15.5
     run, kinds = _scripted([(True, 9.0), (True, 12.0), (True, 11.0)])
@@ -124,9 +124,9 @@ def test_a_policy_search_predicting_near_maximal_cost_restarts_from_fresh_contro
     import logging
     import re
 
-    from ros2_pilco.core.offline import SimulatedSystem, collect_random
-    from ros2_pilco.core.pilco import PilcoSession
-    from ros2_pilco.core.scenario import load_scenario
+    from ros2_pilco.core.learning.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.learning.session import PilcoSession
+    from ros2_pilco.core.config.scenario import load_scenario
 
     scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
                                                         "learning.gp_restarts": 0})
@@ -139,7 +139,7 @@ def test_a_policy_search_predicting_near_maximal_cost_restarts_from_fresh_contro
     assert plain["predicted_cost"] < 0.95 * scn.horizon
     session.scenario = scn.with_overrides({"learning.restart_above": 1e-9, "learning.policy_restarts": 2})
     session.policy = start
-    with caplog.at_level(logging.INFO, logger="ros2_pilco.core.pilco"):
+    with caplog.at_level(logging.INFO, logger="ros2_pilco.core.learning.session"):
         again = session.optimise_policy()
     fresh = [float(v) for v in re.findall(r"from a fresh controller: ([-\d.]+)", caplog.text)]
     assert again["restarts"] == 2 and len(fresh) == 2
@@ -148,7 +148,7 @@ def test_a_policy_search_predicting_near_maximal_cost_restarts_from_fresh_contro
 
 def _session_with_trial_costs(scn, costs, solved=()):
     """A session whose policy trials have these costs (records as add_trial writes them)."""
-    from ros2_pilco.core.pilco import PilcoSession
+    from ros2_pilco.core.learning.session import PilcoSession
 
     session = PilcoSession(scn, rng=np.random.default_rng(0))
     session.trials = [{"trial_id": 0, "kind": "random", "steps": 40, "cost": 40.0, "solved": False}]
@@ -160,7 +160,7 @@ def _session_with_trial_costs(scn, costs, solved=()):
 def _stalled_session_with_a_model(scn):
     """A second-order session stalled at 0.6 H, with a model from 40 random steps and one
     policy search already run (the continued controller gets a head start on a fresh one)."""
-    from ros2_pilco.core.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.learning.offline import SimulatedSystem, collect_random
 
     session = _session_with_trial_costs(scn, [0.6 * scn.horizon] * 4)
     assert session.stalled()
@@ -176,7 +176,7 @@ def _stalled_search(session, caplog):
     import re
 
     caplog.clear()
-    with caplog.at_level(logging.INFO, logger="ros2_pilco.core.pilco"):
+    with caplog.at_level(logging.INFO, logger="ros2_pilco.core.learning.session"):
         res = session.optimise_policy()
     continued, fresh = map(float, re.search(r"predicted cost ([-\d.]+); restart 1 from a fresh controller: "
                                             r"([-\d.]+)", caplog.text).groups())
@@ -186,7 +186,7 @@ def _stalled_search(session, caplog):
 def test_learning_counts_as_stalled_only_after_stall_trials_without_progress_or_success():
     """learning.stall_trials (3) / stall_tolerance (0.05), on the flagship CI run's trial costs
     that stayed at 25.6-26.4 from policy trial 7 on."""
-    from ros2_pilco.core.scenario import load_scenario
+    from ros2_pilco.core.config.scenario import load_scenario
 
     scn = load_scenario("cartpole")
     stuck = [38.73, 30.39, 28.80, 28.28, 27.52, 26.08, 25.56, 26.14, 25.65, 25.65, 26.10]
@@ -209,8 +209,8 @@ def test_a_stalled_session_also_searches_from_a_fresh_controller_and_keeps_the_b
     import logging
     import re
 
-    from ros2_pilco.core.offline import SimulatedSystem, collect_random
-    from ros2_pilco.core.scenario import load_scenario
+    from ros2_pilco.core.learning.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.config.scenario import load_scenario
 
     scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
                                                         "learning.gp_restarts": 0, "learning.stall_explore_above": 1.0})
@@ -223,7 +223,7 @@ def test_a_stalled_session_also_searches_from_a_fresh_controller_and_keeps_the_b
     session.trials += [{"trial_id": 9, "kind": "policy", "steps": 40, "cost": 29.5, "solved": False}]
     assert session.stalled()
     session.policy = start
-    with caplog.at_level(logging.INFO, logger="ros2_pilco.core.pilco"):
+    with caplog.at_level(logging.INFO, logger="ros2_pilco.core.learning.session"):
         again = session.optimise_policy()
     assert "learning stalled (last policy trial costs [30.0, 30.0, 29.5])" in caplog.text, caplog.text
     fresh = [float(v) for v in re.findall(r"from a fresh controller: ([-\d.]+)", caplog.text)]
@@ -235,8 +235,8 @@ def test_a_stalled_session_also_searches_from_a_fresh_controller_and_keeps_the_b
 
 
 def test_with_sigma_pi_changes_the_gp_controllers_noise_but_not_what_it_does():
-    from ros2_pilco.core.pilco import initial_policy, with_sigma_pi
-    from ros2_pilco.core.scenario import load_scenario
+    from ros2_pilco.core.learning.session import initial_policy, with_sigma_pi
+    from ros2_pilco.core.config.scenario import load_scenario
 
     scn = load_scenario("cartpole")
     old = initial_policy(scn, np.random.default_rng(3))
@@ -250,8 +250,8 @@ def test_with_sigma_pi_changes_the_gp_controllers_noise_but_not_what_it_does():
 def test_a_stall_above_the_explore_fraction_runs_the_fresh_controllers_result(caplog):
     """learning.stall_explore_above (0.5 of H): a session stuck at a high cost explores with the
     fresh controller's search result even when the continued controller predicts less."""
-    from ros2_pilco.core.offline import SimulatedSystem
-    from ros2_pilco.core.scenario import load_scenario
+    from ros2_pilco.core.learning.offline import SimulatedSystem
+    from ros2_pilco.core.config.scenario import load_scenario
 
     scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
                                                         "learning.gp_restarts": 0})
@@ -289,14 +289,14 @@ def test_a_stall_screens_several_fresh_controllers_and_runs_the_rest_from_the_lo
     import logging
     import re
 
-    from ros2_pilco.core.scenario import load_scenario
+    from ros2_pilco.core.config.scenario import load_scenario
 
     scn = load_scenario("second_order").with_overrides({
         "learning.policy_iters": 4, "learning.gp_train_iters": 20, "learning.gp_restarts": 0,
         "learning.stall_explore_above": 1.0, "learning.stall_fresh_starts": 3, "learning.stall_screen_iters": 1})
     session = _stalled_session_with_a_model(scn)
     caplog.clear()
-    with caplog.at_level(logging.INFO, logger="ros2_pilco.core.pilco"):
+    with caplog.at_level(logging.INFO, logger="ros2_pilco.core.learning.session"):
         res = session.optimise_policy()
     screened = [float(v) for v in re.findall(r"fresh controller \d of 3 after 1 iterations: predicted cost ([-\d.]+)",
                                              caplog.text)]
@@ -310,7 +310,7 @@ def test_a_stall_screens_several_fresh_controllers_and_runs_the_rest_from_the_lo
     # a search that is no stall restart (here: none at all) screens nothing
     session.scenario = session.scenario.with_overrides({"learning.stall_trials": 0})
     caplog.clear()
-    with caplog.at_level(logging.INFO, logger="ros2_pilco.core.pilco"):
+    with caplog.at_level(logging.INFO, logger="ros2_pilco.core.learning.session"):
         assert session.optimise_policy()["restarts"] == 0
     assert "after 1 iterations" not in caplog.text
 
@@ -318,8 +318,8 @@ def test_a_stall_screens_several_fresh_controllers_and_runs_the_rest_from_the_lo
 def test_the_screened_fresh_searches_share_one_wall_time_budget(monkeypatch):
     """With learning.policy_search_seconds > 0 the screens and the continuation of a stall's
     screened search get what the earlier ones left of one budget, not a budget each."""
-    from ros2_pilco.core import policy_search
-    from ros2_pilco.core.scenario import load_scenario
+    from ros2_pilco.core.policy import search as policy_search
+    from ros2_pilco.core.config.scenario import load_scenario
 
     scn = load_scenario("second_order").with_overrides({
         "learning.policy_iters": 4, "learning.gp_train_iters": 20, "learning.gp_restarts": 0,
@@ -345,7 +345,7 @@ def test_the_screened_fresh_searches_share_one_wall_time_budget(monkeypatch):
 
 
 def test_the_stall_count_restarts_after_a_trial_that_ran_a_fresh_controller():
-    from ros2_pilco.core.scenario import load_scenario
+    from ros2_pilco.core.config.scenario import load_scenario
 
     scn = load_scenario("cartpole")
     s = _session_with_trial_costs(scn, [30.0] * 6)
@@ -363,9 +363,9 @@ def test_the_first_relearning_search_also_runs_from_fresh_controllers_and_keeps_
     import logging
     import re
 
-    from ros2_pilco.core.offline import SimulatedSystem, collect_random
-    from ros2_pilco.core.pilco import PilcoSession
-    from ros2_pilco.core.scenario import load_scenario
+    from ros2_pilco.core.learning.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.learning.session import PilcoSession
+    from ros2_pilco.core.config.scenario import load_scenario
 
     scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
                                                         "learning.gp_restarts": 0, "apilco.relearn_fresh_starts": 2})
@@ -385,7 +385,7 @@ def test_the_first_relearning_search_also_runs_from_fresh_controllers_and_keeps_
     for seed, at_hand in enumerate([start, start, trained, trained]):
         session.policy, session.rng = at_hand, np.random.default_rng(100 + seed)
         caplog.clear()
-        with caplog.at_level(logging.INFO, logger="ros2_pilco.core.pilco"):
+        with caplog.at_level(logging.INFO, logger="ros2_pilco.core.learning.session"):
             res = session.optimise_policy(relearning=True)
         fresh = [float(v) for v in re.findall(r"fresh controller \d of 2: predicted cost ([-\d.]+)", caplog.text)]
         assert res["fresh_starts"] == 2 and len(fresh) == 2, caplog.text
@@ -409,7 +409,7 @@ def test_a_stalled_session_does_not_explore_with_a_fresh_result_predicting_near_
     """A fresh controller whose search still predicts more than restart_above * H never left
     the flat part of the saturating cost: running it would explore nothing (RBF-10 seed 1 ran
     one predicting 39.99 of 40 and measured 39.99), so the better of the two predictions runs."""
-    from ros2_pilco.core.scenario import load_scenario
+    from ros2_pilco.core.config.scenario import load_scenario
 
     scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
                                                         "learning.gp_restarts": 0, "learning.restart_above": 1e-9})

@@ -1,4 +1,4 @@
-"""Tests for ros2_pilco.core.noise: zero-mean noise models and σ schedules (Chapters 6, 7)."""
+"""Tests for ros2_pilco.core.sim.noise: zero-mean noise models and σ schedules (Chapters 6, 7)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from ros2_pilco.core.noise import (
+from ros2_pilco.core.sim.noise import (
     GaussianNoise,
     NoiseSchedule,
     SaltPepperNoise,

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from ros2_pilco import __version__
-from ros2_pilco.core import persistence as P
-from ros2_pilco.core.dataset import Dataset
+from ros2_pilco.core.storage import persistence as P
+from ros2_pilco.core.storage.dataset import Dataset
 
 
 def _arrays(rng: np.random.Generator) -> dict[str, np.ndarray]:

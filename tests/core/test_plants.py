@@ -1,12 +1,12 @@
-"""Tests for ros2_pilco.core.plants: simulated plants, ZOH integration and trial rollouts."""
+"""Tests for ros2_pilco.core.sim.plants: simulated plants, ZOH integration and trial rollouts."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from ros2_pilco.core.noise import NoiseSchedule, make_noise
-from ros2_pilco.core.plants import (
+from ros2_pilco.core.sim.noise import NoiseSchedule, make_noise
+from ros2_pilco.core.sim.plants import (
     PLANTS,
     CartPole,
     make_plant,

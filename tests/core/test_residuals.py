@@ -1,4 +1,4 @@
-"""Tests of the measured one-step residuals and their noise gain (core/residuals.py)."""
+"""Tests of the measured one-step residuals and their noise gain (core/apilco/residuals.py)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from ros2_pilco.core.features import StateLayout
-from ros2_pilco.core.gp import GPHyper, GPPosterior, posterior, predict, se_kernel
-from ros2_pilco.core.residuals import (
+from ros2_pilco.core.prediction.features import StateLayout
+from ros2_pilco.core.gp.model import GPHyper, GPPosterior, posterior, predict, se_kernel
+from ros2_pilco.core.apilco.residuals import (
     feature_jacobian,
     increment_jacobian,
     mean_and_input_jacobian,

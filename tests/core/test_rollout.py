@@ -13,20 +13,20 @@ enable_jax_x64()
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from ros2_pilco.core import controllers  # noqa: E402
-from ros2_pilco.core.gp import GPHyper, posterior, predict  # noqa: E402
-from ros2_pilco.core import policy_search  # noqa: E402
-from ros2_pilco.core.pilco import PilcoSession, policy_input_variance  # noqa: E402
-from ros2_pilco.core.policy_search import optimise_policy  # noqa: E402
-from ros2_pilco.core.rollout import (  # noqa: E402
+from ros2_pilco.core.policy import controllers  # noqa: E402
+from ros2_pilco.core.gp.model import GPHyper, posterior, predict  # noqa: E402
+from ros2_pilco.core.policy import search as policy_search  # noqa: E402
+from ros2_pilco.core.learning.session import PilcoSession, policy_input_variance  # noqa: E402
+from ros2_pilco.core.policy.search import optimise_policy  # noqa: E402
+from ros2_pilco.core.prediction.rollout import (  # noqa: E402
     expected_return, observation_variance, propagate, rollout, state_action)
-from ros2_pilco.core.trig import augment_point  # noqa: E402
-from ros2_pilco.core.scenario import load_scenario  # noqa: E402
+from ros2_pilco.core.prediction.trig import augment_point  # noqa: E402
+from ros2_pilco.core.config.scenario import load_scenario  # noqa: E402
 
 
 def _cartpole_model(rng, n=60, noise=1e-3):
     """A GP model trained-free on random cart-pole transitions (fixed sensible hypers)."""
-    from ros2_pilco.core.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.learning.offline import SimulatedSystem, collect_random
 
     scn = load_scenario("cartpole").with_overrides({"controller.type": "rbf", "controller.num_basis": 4,
                                                     "horizon": 12})
@@ -184,7 +184,7 @@ def test_a_spent_wall_time_budget_ends_the_search_with_the_best_policy_so_far():
 
 
 def test_invalid_predictions_are_flagged_not_rewarded():
-    from ros2_pilco.core.rollout import step_is_valid
+    from ros2_pilco.core.prediction.rollout import step_is_valid
 
     good = jnp.diag(jnp.array([1.0, 2.0]))
     indefinite = jnp.array([[1.0, 2.0], [2.0, 1.0]])
@@ -195,7 +195,7 @@ def test_invalid_predictions_are_flagged_not_rewarded():
 
 
 def test_slightly_indefinite_covariances_are_shifted_to_psd():
-    from ros2_pilco.core.rollout import nearest_psd_shift
+    from ros2_pilco.core.prediction.rollout import nearest_psd_shift
 
     a = np.array([[1.0, 0.0], [0.0, -1e-5]])
     b = nearest_psd_shift(a)
@@ -220,7 +220,7 @@ def test_compiled_rollouts_are_released_when_memory_mappings_run_short():
 
 
 def test_padding_the_model_with_zero_weight_points_changes_nothing():
-    from ros2_pilco.core.policy_search import padded
+    from ros2_pilco.core.policy.search import padded
 
     rng = np.random.default_rng(5)
     scn, session, post = _cartpole_model(rng, n=37)

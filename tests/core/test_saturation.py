@@ -1,4 +1,4 @@
-"""Tests for ros2_pilco.core.saturation: sine saturation and its exact moments (Section 3-3-2)."""
+"""Tests for ros2_pilco.core.prediction.saturation: sine saturation and its exact moments (Section 3-3-2)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 from ros2_pilco.core.backend import enable_jax_x64
 from tests.core.mc import assert_cross_cov as _assert_cross_cov
 from tests.core.mc import assert_mean as _assert_mean
-from ros2_pilco.core.saturation import saturate, saturation_moments
+from ros2_pilco.core.prediction.saturation import saturate, saturation_moments
 
 N_MC = 200_000
 Z = 5.0  # tolerance in standard errors (seeded, so deterministic)

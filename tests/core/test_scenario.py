@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
-from ros2_pilco.core.scenario import Scenario, list_scenarios, load_scenario
+from ros2_pilco.core.config.scenario import Scenario, list_scenarios, load_scenario
 
 SHIPPED = ("cartpole", "cartpole_rbf", "first_order", "pendulum", "second_order")
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from ros2_pilco.core.tracker import (
+from ros2_pilco.core.apilco.tracker import (
     TrackerConfig,
     VarianceTracker,
     chi2_bounds,
@@ -310,7 +310,7 @@ def test_estimate_sigma_rejects_bad_input(res: np.ndarray, w: tuple) -> None:
 
 
 def test_a_variance_trial_within_the_tolerance_of_sigma_pi_is_a_false_alarm():
-    from ros2_pilco.core.tracker import noise_changed
+    from ros2_pilco.core.apilco.tracker import noise_changed
 
     assert not noise_changed(0.0108, 0.01, 0.2)  # model error fired the rule, the noise is as before
     assert not noise_changed(0.0085, 0.01, 0.2)

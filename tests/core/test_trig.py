@@ -1,4 +1,4 @@
-"""Tests for ros2_pilco.core.trig: exact sin/cos moments of Gaussian angles (Appendix A-1)."""
+"""Tests for ros2_pilco.core.prediction.trig: exact sin/cos moments of Gaussian angles (Appendix A-1)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from ros2_pilco.core.backend import enable_jax_x64
 from tests.core.mc import assert_cross_cov as _assert_cross_cov
 from tests.core.mc import assert_mean as _assert_mean
-from ros2_pilco.core.trig import augment, augment_point, trig_moments
+from ros2_pilco.core.prediction.trig import augment, augment_point, trig_moments
 
 N_MC = 200_000
 Z = 5.0  # tolerance in standard errors (seeded, so deterministic)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from ros2_pilco.core.validation import residual_report, residual_test, vaf
+from ros2_pilco.core.apilco.validation import residual_report, residual_test, vaf
 
 
 def test_vaf_perfect_prediction_is_100() -> None:

@@ -11,7 +11,7 @@ from rcl_interfaces.srv import SetParameters, SetParametersAtomically
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
-from ros2_pilco.core.scenario import load_scenario
+from ros2_pilco.core.config.scenario import load_scenario
 from ros2_pilco.nodes import conversions as conv
 
 NS = "/pilco"
@@ -119,7 +119,7 @@ def second_order_gp(dt: float = 0.1, seed: int = 0):
     second-order plant; accurate to ~1e-4 on |x|, |x_dot|, |u| <= 1.5 (tests/core/test_residuals.py)."""
     from scipy.linalg import expm
 
-    from ros2_pilco.core.gp import GPHyper, posterior
+    from ros2_pilco.core.gp.model import GPHyper, posterior
 
     a = np.array([[0.0, 1.0], [-1.0, -1.0]])
     b = np.array([[0.0], [1.0]])

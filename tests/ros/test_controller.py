@@ -9,8 +9,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Float64MultiArray
 from sensor_msgs.msg import JointState
 
-from ros2_pilco.core.pilco import initial_policy
-from ros2_pilco.core.scenario import load_scenario
+from ros2_pilco.core.learning.session import initial_policy
+from ros2_pilco.core.config.scenario import load_scenario
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
 from tests.ros.harness import wait_until

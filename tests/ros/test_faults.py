@@ -9,8 +9,8 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Float64MultiArray
 
-from ros2_pilco.core.persistence import Journal
-from ros2_pilco.core.scenario import load_scenario
+from ros2_pilco.core.storage.persistence import Journal
+from ros2_pilco.core.config.scenario import load_scenario
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco_msgs.msg import LearnerStatus
 from tests.ros.harness import wait_until

@@ -39,9 +39,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64MultiArray
 from std_srvs.srv import Trigger
 
-from ros2_pilco.core.cost import point_cost
-from ros2_pilco.core.pilco import cost_spec
-from ros2_pilco.core.scenario import load_scenario
+from ros2_pilco.core.prediction.cost import point_cost
+from ros2_pilco.core.learning.session import cost_spec
+from ros2_pilco.core.config.scenario import load_scenario
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco_msgs.msg import LearnerStatus, Policy, TrackerStatus
 from tests.ros.harness import wait_until

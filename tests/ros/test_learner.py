@@ -9,9 +9,9 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 
-from ros2_pilco.core.persistence import Journal, load_artifact
-from ros2_pilco.core.policy import Policy
-from ros2_pilco.core.scenario import load_scenario
+from ros2_pilco.core.storage.persistence import Journal, load_artifact
+from ros2_pilco.core.policy.deployable import Policy
+from ros2_pilco.core.config.scenario import load_scenario
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.learner import load_trial
 from ros2_pilco_msgs.msg import GPModel, LearnerStatus

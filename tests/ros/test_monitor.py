@@ -12,8 +12,8 @@ import threading
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 
-from ros2_pilco.core.scenario import load_scenario
-from ros2_pilco.core.tracker import chi2_bounds
+from ros2_pilco.core.config.scenario import load_scenario
+from ros2_pilco.core.apilco.tracker import chi2_bounds
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco_msgs.msg import GPModel, TrackerStatus
 from ros2_pilco_msgs.srv import Retrain

@@ -14,8 +14,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ros2_pilco.core.features import StateLayout
-from ros2_pilco.core.trig import check_angle_idx, wrap_to_pi
+from ros2_pilco.core.prediction.features import StateLayout
+from ros2_pilco.core.prediction.trig import check_angle_idx, wrap_to_pi
 
 
 class Transitions(NamedTuple):

@@ -19,9 +19,9 @@ from typing import Callable
 import numpy as np
 from scipy.optimize import Bounds, minimize
 
-from ros2_pilco.core import controllers
-from ros2_pilco.core.gp import GPPosterior
-from ros2_pilco.core.rollout import RolloutSpec, expected_return
+from ros2_pilco.core.policy import controllers
+from ros2_pilco.core.gp.model import GPPosterior
+from ros2_pilco.core.prediction.rollout import RolloutSpec, expected_return
 
 log = logging.getLogger(__name__)
 

@@ -27,8 +27,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ros2_pilco.core.features import StateLayout
-from ros2_pilco.core.gp import GPPosterior, check_posterior, se_kernel
+from ros2_pilco.core.prediction.features import StateLayout
+from ros2_pilco.core.gp.model import GPPosterior, check_posterior, se_kernel
 
 
 def mean_and_input_jacobian(post: GPPosterior, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -11,7 +11,7 @@ Phases on one simulated clock:
    from the policy at hand (``warm_start_trials`` trials with it instead of random
    input, Section 7-3) and fresh data;
 4. operate again with the relearned policy chosen as the learner node does
-   (:func:`~ros2_pilco.core.pilco.handover_index`), tracker reset to the new σ_ε,π.
+   (:func:`~ros2_pilco.core.learning.session.handover_index`), tracker reset to the new σ_ε,π.
 
 The σ schedule's times are seconds from the start of the operation phase.
 """
@@ -24,14 +24,14 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ros2_pilco.core.noise import NoiseSchedule
-from ros2_pilco.core.offline import SimulatedSystem, TrialLog, initial_trials, learning_iterations
-from ros2_pilco.core.offline import relearning_iterations, versions
-from ros2_pilco.core.pilco import PilcoSession
-from ros2_pilco.core.residuals import normalised, one_step
-from ros2_pilco.core.scenario import Scenario
-from ros2_pilco.core.tracker import TrackerConfig, VarianceTracker, estimate_sigma, noise_changed
-from ros2_pilco.core.validation import residual_report
+from ros2_pilco.core.sim.noise import NoiseSchedule
+from ros2_pilco.core.learning.offline import SimulatedSystem, TrialLog, initial_trials, learning_iterations
+from ros2_pilco.core.learning.offline import relearning_iterations, versions
+from ros2_pilco.core.learning.session import PilcoSession
+from ros2_pilco.core.apilco.residuals import normalised, one_step
+from ros2_pilco.core.config.scenario import Scenario
+from ros2_pilco.core.apilco.tracker import TrackerConfig, VarianceTracker, estimate_sigma, noise_changed
+from ros2_pilco.core.apilco.validation import residual_report
 
 
 def tracker_config(scn: Scenario) -> TrackerConfig:

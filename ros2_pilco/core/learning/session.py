@@ -5,7 +5,7 @@ and the policy, and performs the two learning steps: (2) train the GP model on
 all data (evidence maximisation, Section 2-2-3; sparse above M points,
 Section 3-5-3) and (3) optimise the policy through the moment-matching rollout
 (Section 3-3-3). Applying the policy to a system (step 4) is the caller's job:
-the simulated loop in :mod:`ros2_pilco.core.offline` or the ROS learner node.
+the simulated loop in :mod:`ros2_pilco.core.learning.offline` or the ROS learner node.
 """
 
 from __future__ import annotations
@@ -17,16 +17,16 @@ from typing import Any, Callable, NamedTuple, Sequence
 
 import numpy as np
 
-from ros2_pilco.core import controllers
-from ros2_pilco.core.cost import CostSpec, cartpole_cost, point_cost, quadratic_target_cost
-from ros2_pilco.core.dataset import Dataset
-from ros2_pilco.core.features import StateLayout
-from ros2_pilco.core.gp import GPHyper, GPPosterior
-from ros2_pilco.core.noise import NoiseModel, NoiseSchedule, make_noise
-from ros2_pilco.core.policy import Policy
-from ros2_pilco.core.rollout import RolloutSpec
-from ros2_pilco.core.scenario import Scenario
-from ros2_pilco.core.trig import augment
+from ros2_pilco.core.policy import controllers
+from ros2_pilco.core.prediction.cost import CostSpec, cartpole_cost, point_cost, quadratic_target_cost
+from ros2_pilco.core.storage.dataset import Dataset
+from ros2_pilco.core.prediction.features import StateLayout
+from ros2_pilco.core.gp.model import GPHyper, GPPosterior
+from ros2_pilco.core.sim.noise import NoiseModel, NoiseSchedule, make_noise
+from ros2_pilco.core.policy.deployable import Policy
+from ros2_pilco.core.prediction.rollout import RolloutSpec
+from ros2_pilco.core.config.scenario import Scenario
+from ros2_pilco.core.prediction.trig import augment
 
 log = logging.getLogger(__name__)
 
@@ -274,8 +274,8 @@ class PilcoSession:
         from ros2_pilco.core.backend import enable_jax_x64
 
         enable_jax_x64()
-        from ros2_pilco.core.gp_training import train_gp
-        from ros2_pilco.core.sparse import make_posterior
+        from ros2_pilco.core.gp.training import train_gp
+        from ros2_pilco.core.gp.sparse import make_posterior
 
         start = time.perf_counter()
         X, Y = self.dataset.training_data(self.layout.angle_idx)
@@ -298,7 +298,7 @@ class PilcoSession:
         ``relearning``: a relearning session (Section 7-3); its first search also runs from
         fresh controllers (:meth:`relearn_fresh_starts`).
         """
-        from ros2_pilco.core.policy_search import PolicySearchError, optimise_policy
+        from ros2_pilco.core.policy.search import PolicySearchError, optimise_policy
 
         if self.model is None:
             raise RuntimeError("train_model() must run before optimise_policy()")

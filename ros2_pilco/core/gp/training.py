@@ -23,7 +23,7 @@ The training objective and its gradient are computed by hand (NumPy/LAPACK,
 about 2-2.5x cheaper than reverse-mode autodiff through the JAX Cholesky and
 triangular solve (n = 300-1000).  The outputs are independent problems:
 ``batched=True`` runs one L-BFGS per output in lock step
-(:mod:`ros2_pilco.core.lbfgs_batched`, one evaluation call for all outputs per
+(:mod:`ros2_pilco.core.gp.lbfgs_batched`, one evaluation call for all outputs per
 round), ``batched=False`` runs SciPy's L-BFGS-B output by output (the
 benchmark baseline).  From the same starts both normally reach the same
 optimum (their line searches differ, so now and then a different local one).
@@ -41,8 +41,8 @@ import numpy as np
 from scipy.linalg import blas, lapack
 from scipy.optimize import minimize
 
-from ros2_pilco.core.gp import GPHyper, check_hyper, se_kernel, validate_data
-from ros2_pilco.core.lbfgs_batched import minimise_batched
+from ros2_pilco.core.gp.model import GPHyper, check_hyper, se_kernel, validate_data
+from ros2_pilco.core.gp.lbfgs_batched import minimise_batched
 
 log = logging.getLogger(__name__)
 
@@ -233,7 +233,7 @@ def train_gp(
     init; further runs (``restarts`` extra runs in total) perturb the data init
     by ``N(0, restart_scale^2)`` in log space.  For every output the run with
     the lowest penalised NLML is kept.  ``batched=True`` runs one L-BFGS per
-    output in lock step (:func:`~ros2_pilco.core.lbfgs_batched.minimise_batched`),
+    output in lock step (:func:`~ros2_pilco.core.gp.lbfgs_batched.minimise_batched`),
     ``batched=False`` SciPy's L-BFGS-B output by output (the benchmark baseline);
     both use the same objective and stopping tolerances.
 

@@ -11,9 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from ros2_pilco.core import controllers
-from ros2_pilco.core.features import StateLayout
-from ros2_pilco.core.saturation import saturate
+from ros2_pilco.core.policy import controllers
+from ros2_pilco.core.prediction.features import StateLayout
+from ros2_pilco.core.prediction.saturation import saturate
 
 
 @dataclass(frozen=True, eq=False)

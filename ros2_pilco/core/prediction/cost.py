@@ -15,7 +15,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from ros2_pilco.core.backend import xp_of
-from ros2_pilco.core.trig import augment, augment_point, check_angle_idx, check_gaussian
+from ros2_pilco.core.prediction.trig import augment, augment_point, check_angle_idx, check_gaussian
 from ros2_pilco.core.types import Array
 
 

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from ros2_pilco.core.tracker import positive_per_state
+from ros2_pilco.core.apilco.tracker import positive_per_state
 
 
 def _pair(y: Any, yhat: Any) -> tuple[np.ndarray, np.ndarray]:

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import solve_triangular
 
-from ros2_pilco.core.gp import (
+from ros2_pilco.core.gp.model import (
     GPHyper,
     GPPosterior,
     check_finite,

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ros2_pilco.core.backend import xp_of
-from ros2_pilco.core.trig import check_gaussian, sincos_blocks
+from ros2_pilco.core.prediction.trig import check_gaussian, sincos_blocks
 from ros2_pilco.core.types import Array, Moments
 
 

@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from ros2_pilco.core.backend import xp_of
-from ros2_pilco.core.gp import GPPosterior, check_finite, check_posterior, check_shape
+from ros2_pilco.core.gp.model import GPPosterior, check_finite, check_posterior, check_shape
 from ros2_pilco.core.types import Array, Moments
 
 

@@ -20,14 +20,14 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from ros2_pilco import __version__
-from ros2_pilco.core.gp import GPHyper, GPPosterior
-from ros2_pilco.core.persistence import (ArtifactError, DirectoryLock, Journal, load_artifact, load_dataset,
+from ros2_pilco.core.gp.model import GPHyper, GPPosterior
+from ros2_pilco.core.storage.persistence import (ArtifactError, DirectoryLock, Journal, load_artifact, load_dataset,
                                          save_artifact, save_dataset)
-from ros2_pilco.core.pilco import (PilcoSession, Verdict, fresh_starts_note, handover_index, judge_relearned,
+from ros2_pilco.core.learning.session import (PilcoSession, Verdict, fresh_starts_note, handover_index, judge_relearned,
                                     measurement_noise)
-from ros2_pilco.core.plants import make_plant, rollout_trial
-from ros2_pilco.core.policy import Policy
-from ros2_pilco.core.scenario import Scenario
+from ros2_pilco.core.sim.plants import make_plant, rollout_trial
+from ros2_pilco.core.policy.deployable import Policy
+from ros2_pilco.core.config.scenario import Scenario
 
 log = logging.getLogger(__name__)
 

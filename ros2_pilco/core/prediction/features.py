@@ -18,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ros2_pilco.core.trig import augment_point, check_angle_idx
+from ros2_pilco.core.prediction.trig import augment_point, check_angle_idx
 
 
 @dataclass(frozen=True)

@@ -2,12 +2,12 @@
 
 One GP per output dimension ``a = 1..E``, all sharing the training inputs
 ``X``: [n, Din] (Eq. 3-6).  The posterior is stored in the form the moment
-matching of :mod:`ros2_pilco.core.gp_moments` needs:
+matching of :mod:`ros2_pilco.core.gp.moments` needs:
 
 * ``beta``: [E, n], ``beta_a = (K_a + sn_a^2 I)^-1 y_a`` (Eqs. 2-17, 3-11);
 * ``iK``: [E, n, n] with latent predictive variance ``sf_a^2 - k^T iK_a k``
   (Eq. 2-35).  For the full GP ``iK_a = (K_a + sn_a^2 I)^-1``; the FITC sparse
-  GP (:mod:`ros2_pilco.core.sparse`) fills in its own ``beta``/``iK`` for
+  GP (:mod:`ros2_pilco.core.gp.sparse`) fills in its own ``beta``/``iK`` for
   pseudo-inputs, so the same prediction code serves both.
 
 The kernel is written against ``xp`` (numpy or jax.numpy); :func:`posterior`

@@ -27,11 +27,11 @@ from typing import Any, Literal
 import numpy as np
 import yaml
 
-from ros2_pilco.core.strict_config import INTERNAL, build, check, convert, frozen_mapping
-from ros2_pilco.core.strict_config import parse_cli, to_plain
-from ros2_pilco.core.trig import wrap_to_pi
+from ros2_pilco.core.config.strict import INTERNAL, build, check, convert, frozen_mapping
+from ros2_pilco.core.config.strict import parse_cli, to_plain
+from ros2_pilco.core.prediction.trig import wrap_to_pi
 
-# parameter names as in ros2_pilco.core.noise: skew alpha (Eq. 6-5), Student-t degrees of
+# parameter names as in ros2_pilco.core.sim.noise: skew alpha (Eq. 6-5), Student-t degrees of
 # freedom nu (Eq. 6-7), salt & pepper location a (Eq. 6-10)
 _NOISE_PARAMS = {"gaussian": (), "skew_normal": ("alpha",), "student_t": ("nu",),
                  "salt_pepper": ("a",)}

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from ros2_pilco import __version__
-from ros2_pilco.core.dataset import Dataset, Transitions
+from ros2_pilco.core.storage.dataset import Dataset, Transitions
 
 try:
     import fcntl

@@ -22,8 +22,8 @@ from typing import NamedTuple, Union
 import numpy as np
 
 from ros2_pilco.core.backend import xp_of
-from ros2_pilco.core.gp import GPPosterior, check_finite, se_kernel
-from ros2_pilco.core.gp_moments import gp_moments
+from ros2_pilco.core.gp.model import GPPosterior, check_finite, se_kernel
+from ros2_pilco.core.gp.moments import gp_moments
 from ros2_pilco.core.types import Array, Moments
 
 #: Initial length-scale for original states and for sin/cos-augmented ones (section 4-1).

@@ -1,0 +1,1 @@
+"""A-PILCO (Chapter 7): chi-squared variance tracker, one-step residuals, model validation."""

@@ -1,0 +1,1 @@
+"""Scenario schema: YAML settings validated into frozen dataclasses."""

@@ -1,0 +1,1 @@
+"""Simulation: plant ODEs and measurement-noise models."""

@@ -1,0 +1,1 @@
+"""Datasets of trials and their persistence (artefacts, journals, locks)."""
