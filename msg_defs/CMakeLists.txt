@@ -4,6 +4,7 @@ project(ros2_pilco_msgs)
 find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
 find_package(std_msgs REQUIRED)
+find_package(action_msgs REQUIRED)
 
 set(msg_files
   "msg/NamedArray.msg"
@@ -15,11 +16,15 @@ set(msg_files
 set(srv_files
   "srv/Retrain.srv"
 )
+set(action_files
+  "action/Relearn.action"
+)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   ${msg_files}
   ${srv_files}
-  DEPENDENCIES std_msgs
+  ${action_files}
+  DEPENDENCIES std_msgs action_msgs
 )
 
 # Building against the PyPI ROS 2 wheels (not /opt/ros): their exported CMake

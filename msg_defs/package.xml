@@ -3,7 +3,7 @@
 <package format="3">
   <name>ros2_pilco_msgs</name>
   <version>0.1.0</version>
-  <description>PILCO-specific interfaces of ros2_pilco: policy, GP model, tracker and learner status, retrain service.</description>
+  <description>PILCO-specific interfaces of ros2_pilco: policy, GP model, tracker and learner status, retrain service, relearn action.</description>
   <maintainer email="maintainers@ros2-pilco.invalid">ros2_pilco maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -11,6 +11,7 @@
   <buildtool_depend>rosidl_default_generators</buildtool_depend>
 
   <depend>std_msgs</depend>
+  <depend>action_msgs</depend>
 
   <exec_depend>rosidl_default_runtime</exec_depend>
 

@@ -35,7 +35,7 @@ def _cartpole_data(n: int, rng: np.random.Generator, controller: str = "rbf", ba
     The session's policy is a fresh ``controller`` with ``basis`` basis functions (the issue's
     reference set-up is RBF-10; the cart-pole scenario's default is GP-100).
     """
-    from ros2_pilco.core.learning.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
     from ros2_pilco.core.learning.session import PilcoSession
 
     scn = load_scenario("cartpole").with_overrides({"controller.type": controller, "controller.num_basis": basis})

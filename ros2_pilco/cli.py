@@ -21,22 +21,34 @@ def _scenario(args: argparse.Namespace):
     return scn.with_overrides(overrides) if overrides else scn
 
 
+def _progress(max_trials: int):
+    """A terminal progress display and the session hooks that feed it."""
+    from ros2_pilco.core.learning.progress import ProgressHooks
+    from ros2_pilco.terminal import ProgressDisplay
+
+    display = ProgressDisplay()
+    return display, ProgressHooks(max_trials, display.update)
+
+
 def cmd_learn(args: argparse.Namespace) -> int:
     from ros2_pilco.core.learning.offline import run_learning
     from ros2_pilco.plots import learning_curve
 
     scn = _scenario(args)
     out = Path(args.out)
-    print(f"{'resuming' if args.resume else 'learning'} {scn.name}: seed {args.seed}, "
-          f"{args.trials if args.trials is not None else scn.learning.max_trials}"
+    trials = args.trials if args.trials is not None else scn.learning.max_trials
+    print(f"{'resuming' if args.resume else 'learning'} {scn.name}: seed {args.seed}, {trials}"
           f" trials of {scn.horizon * scn.dt:.1f} s, {scn.controller.type} controller, output in {out}", flush=True)
+    display, hooks = _progress(trials)
     try:
         summary = run_learning(scn, seed=args.seed, trials=args.trials, out=out, resume=args.resume,
-                               progress=lambda s: print(s, flush=True))
+                               progress=display.line, hooks=hooks)
     except KeyboardInterrupt:
+        display.close()
         print(f"interrupted: the trials so far are in {out}; continue with the same command and --resume",
               file=sys.stderr, flush=True)
         raise
+    display.close()
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     learning_curve(summary["trials"], out / "learning_curve.png", f"{scn.name}, seed {args.seed}")
     print(f"solved: {summary['solved']} (first at trial {summary['first_solved_trial']}), best cost "
@@ -51,10 +63,14 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     scn = _scenario(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    summary = run_adaptive(scn, seed=args.seed, schedule=args.schedule, learn_trials=args.learn_trials,
-                           relearn_trials=args.relearn_trials, operate_seconds=args.operate,
-                           warm_start_trials=args.warm_start, eval_trials=args.eval_trials, out=out,
-                           progress=lambda s: print(s, flush=True))
+    display, hooks = _progress(max(args.learn_trials, args.relearn_trials))
+    try:
+        summary = run_adaptive(scn, seed=args.seed, schedule=args.schedule, learn_trials=args.learn_trials,
+                               relearn_trials=args.relearn_trials, operate_seconds=args.operate,
+                               warm_start_trials=args.warm_start, eval_trials=args.eval_trials, out=out,
+                               progress=display.line, hooks=hooks)
+    finally:
+        display.close()
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     adaptation(summary, out)
     print(f"triggered: {summary['triggered']} at t = {summary['trigger_time']}, sigma_hat = {summary['sigma_hat']}"
@@ -142,6 +158,13 @@ def cmd_echo(args: argparse.Namespace) -> int:
     from ros2_pilco.nodes.echo import main as echo_main
 
     return echo_main(args.topic, count=args.count, namespace=args.namespace, timeout=args.timeout)
+
+
+def cmd_relearn(args: argparse.Namespace) -> int:
+    from ros2_pilco.nodes.relearn_client import main as relearn_main
+
+    return relearn_main(sigma_pi=args.sigma_pi, warm_start_trials=args.warm_start, variance_trial=args.variance_trial,
+                        reason=args.reason, namespace=args.namespace, timeout=args.timeout, cancel=args.cancel)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -250,6 +273,20 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--count", type=int, default=0, help="stop after this many messages (0: run until Ctrl-C)")
     sp.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for a publisher to appear")
     sp.set_defaults(func=cmd_echo)
+
+    sp = sub.add_parser("relearn", help="ask the learner for a learning session and follow it (Relearn action)",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                        description="Sends a goal to <namespace>/learner/relearn and shows its feedback as a progress "
+                                    "bar; Ctrl-C cancels the session (the policy at hand stays in operation).")
+    sp.add_argument("--sigma-pi", type=float, default=0.0,
+                    help="sigma_eps,pi of the new policies (<= 0: keep the current one)")
+    sp.add_argument("--warm-start", type=int, default=0, help="initial trials run with the current policy")
+    sp.add_argument("--variance-trial", action="store_true", help="first estimate sigma in a zero-input trial")
+    sp.add_argument("--reason", default="request from the command line")
+    sp.add_argument("--cancel", action="store_true", help="cancel the running session instead")
+    sp.add_argument("--namespace", default="/pilco")
+    sp.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the learner")
+    sp.set_defaults(func=cmd_relearn)
     return p
 
 

@@ -54,8 +54,9 @@
     sigma_pi: 0.0                 # sigma_eps,pi of Eq. (7-4); 0.0: take it from the received model
     normalise_residuals: true     # divide residuals by sqrt(1 + sum_k (I+J)^2): the prediction input is a
                                   # measurement, not the true state (core/apilco/residuals.py)
-    retrain.service: learner/retrain   # Retrain service called when the rule fires (relative name)
-    retrain.cooldown: 30.0        # minimum wall s between retrain requests
+    retrain.action: learner/relearn    # Relearn action whose goal is sent when the rule fires (relative name)
+    retrain.learner_status: learner/status  # goals go out only while the learner reports 'operating'
+    retrain.cooldown: 30.0        # minimum wall s between relearn goals
     retrain.variance_trial: false # ask the learner for a zero-input variance trial first (Eq. 7-5)
     diagnostics_period: 1.0       # s between /diagnostics messages
     #   window: 30                # N residuals per variance estimate (scenario apilco.window)
@@ -63,7 +64,7 @@
     #   weights: [1.0, 1.0, 0.0, 1.0]   # w of Eq. (7-5), normalised to sum 1 (scenario apilco.weights)
     #   excluded_states: [2]      # states left out of decision and sigma estimate (scenario apilco.excluded_states)
     #   decision: all             # all | any | k_of_n (scenario apilco.decision)
-    #   retrain.enabled: false    # call retrain when the rule fires (scenario apilco.enabled)
+    #   retrain.enabled: false    # send a relearn goal when the rule fires (scenario apilco.enabled)
     #   retrain.settle_samples: 30   # samples the rule must keep holding before the call, so sigma_hat
                                      # measures the new noise only (scenario apilco.window)
     #   retrain.warm_start_trials: 2 # initial trials with the current policy (scenario apilco.warm_start_trials)

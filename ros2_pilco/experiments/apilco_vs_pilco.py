@@ -24,14 +24,14 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ros2_pilco.core.learning.adaptive import variance_trial
 from ros2_pilco.core.backend import enable_jax_x64
-from ros2_pilco.core.sim.noise import NoiseSchedule
-from ros2_pilco.core.storage.dataset import Dataset
-from ros2_pilco.core.learning.offline import SimulatedSystem, TrialLog, initial_trials, relearning_iterations
-from ros2_pilco.core.learning.session import PilcoSession
-from ros2_pilco.core.policy.deployable import Policy
 from ros2_pilco.core.config.scenario import Scenario
+from ros2_pilco.core.learning.offline import TrialLog
+from ros2_pilco.core.learning.runner import Outcome, SessionRequest, SessionRunner, SessionSettings, SessionStart
+from ros2_pilco.core.learning.session import initial_policy
+from ros2_pilco.core.sim.noise import NoiseSchedule
+from ros2_pilco.core.sim.system import SimulatedSystem
+from ros2_pilco.core.storage.dataset import Dataset
 from ros2_pilco.experiments.common import QUICK_LEARNING, Learned, Progress, ResultCache
 from ros2_pilco.experiments.common import evaluate_policy, summary_header, write_csv, write_json
 from ros2_pilco.experiments.noise_study import BASE_SIGMA, EVAL_SEED, learned_controllers, learning_scenario
@@ -44,21 +44,21 @@ CURVE_SIGMA = 0.04  # Fig. 7-7: the noise changes from 0.01² to 0.04²
 WARM_STARTS = (0, 1, 2)  # initialisation trials run with the old controller (Fig. 7-7)
 INIT_TRIALS = 2  # "The first two trials are initialization trials" (Fig. 7-7)
 RELEARN_ITERATIONS = 8
-PROCEDURE = 6  # in every cache key: bump when a change alters the results (6: relearning starts
-# from the old controller re-expressed for sigma_hat, pilco.with_sigma_pi)
+PROCEDURE = 7  # in every cache key: bump when a change alters the results
 QUICK_VARIANCE_TRIAL = 10.0  # s of zero input in quick mode (full: the scenario's 50 s)
 
 
-def _relearn(scn: Scenario, system: SimulatedSystem, session: PilcoSession, old: Policy, warm: int, random: int,
-             iterations: int, progress: Progress, confirm_trials: int) -> list[dict[str, Any]]:
-    """``warm`` trials with the old controller as learned (its own σ_ε,π: with the new σ_ε,π
-    a GP controller is a different function, Eq. (3-49)), ``random`` random trials, then learning;
-    the session ends with the policy the learner node would hand over (``relearning_iterations``)."""
+def _relearn(scn: Scenario, system: SimulatedSystem, rng: np.random.Generator, request: SessionRequest,
+             start: SessionStart, progress: Progress, **settings: Any) -> tuple[list[dict[str, Any]], Outcome]:
+    """One relearning session (the learner node's, :class:`SessionRunner`) with ``settings``
+    over the scenario's and no stop at the first success; the warm-start trials run the old
+    controller as learned (with the new σ_ε,π a GP controller is a different function,
+    Eq. (3-49)). It ends with the policy the learner node would hand over. Returns its
+    trial records (the variance trial's included) and its outcome."""
     log_ = TrialLog(progress, None, {"scenario": scn.name, "experiment": NAME})
-    initial_trials(session, system, log_, warm_start=warm, warm_policy=old, random=random)
-    old_costs = [r["total_cost"] for r in log_.records if r["kind"] == "warm"]
-    relearning_iterations(session, system, log_, iterations, old_costs, confirm_trials, old)
-    return log_.records
+    runner = SessionRunner(scn, system, log_, SessionSettings.from_scenario(scn, stop_when_solved=False, **settings))
+    outcome = runner.run(2, request, start, rng)
+    return log_.records, outcome
 
 
 def kept_data(base: Learned, scn: Scenario) -> Dataset | None:
@@ -76,19 +76,19 @@ def apilco_point(base: Learned, scn: Scenario, sigma: float, seed: int, *, trial
     """Variance trial at σ, relearn with σ_ε,π = σ̂ from the old policy, evaluate at σ."""
     rng = np.random.default_rng([seed, int(round(sigma * 1e4)), 76])
     system = SimulatedSystem(scn, np.random.default_rng(rng.integers(2**63)), schedule=NoiseSchedule.constant(sigma))
-    vt = variance_trial(base.session(scn, rng), system, duration)
     tag = f"[{NAME} sigma {sigma:g} seed {seed}]"
-    progress(f"{tag} variance trial: sigma_hat = {vt['sigma_hat']:.4f}; relearning {iterations} iterations")
-    new = PilcoSession(scn, rng=rng, sigma_pi=vt["sigma_hat"], policy=base.policy, dataset=kept_data(base, scn))
-    new.hyper = base.hyper  # warm start of the GP hyper-parameters, as run_adaptive
-    warm = scn.apilco.warm_start_trials
-    random = max(0, scn.learning.initial_random_trials - warm)
-    records = _relearn(scn, system, new, base.policy, warm, random, iterations, lambda s: progress(f"{tag} {s}"),
-                       scn.apilco.confirm_trials)
-    ev = evaluate_policy(new.policy, scn, sigma, trials, EVAL_SEED + seed)
-    return {"sigma": sigma, "seed": seed, "sigma_hat": vt["sigma_hat"],
-            "sigma_hat_raw_fluctuation": vt["sigma_hat_raw_fluctuation"],
-            "learning_costs": [r["total_cost"] for r in records], "kinds": [r["kind"] for r in records], **ev}
+    progress(f"{tag} variance trial, then relearning {iterations} iterations")
+    request = SessionRequest(warm_start_trials=scn.apilco.warm_start_trials, variance_trial=True)
+    start = SessionStart(policy=base.policy, model=base.model, hyper=base.hyper, dataset=kept_data(base, scn))
+    records, outcome = _relearn(scn, system, rng, request, start, lambda s: progress(f"{tag} {s}"),
+                                max_trials=iterations, variance_trial_seconds=duration)
+    assert outcome.policy is not None and outcome.sigma_hat is not None
+    ev = evaluate_policy(outcome.policy, scn, sigma, trials, EVAL_SEED + seed)
+    vt = next(r for r in records if r["kind"] == "variance")
+    learning = [r for r in records if r["kind"] != "variance"]
+    return {"sigma": sigma, "seed": seed, "sigma_hat": outcome.sigma_hat, "result": outcome.result,
+            "sigma_hat_raw_fluctuation": vt.get("sigma_hat_raw_fluctuation"),
+            "learning_costs": [r["total_cost"] for r in learning], "kinds": [r["kind"] for r in learning], **ev}
 
 
 def warm_start_curve(base: Learned, scn: Scenario, warm: int, seed: int, *, iterations: int,
@@ -98,14 +98,14 @@ def warm_start_curve(base: Learned, scn: Scenario, warm: int, seed: int, *, iter
     system = SimulatedSystem(scn, np.random.default_rng(rng.integers(2**63)),
                              schedule=NoiseSchedule.constant(CURVE_SIGMA))
     if warm > 0:
-        session = PilcoSession(scn, rng=rng, sigma_pi=CURVE_SIGMA, policy=base.policy)
-        session.hyper = base.hyper
-    else:
-        session = PilcoSession(scn, rng=rng, sigma_pi=CURVE_SIGMA)
+        start = SessionStart(policy=base.policy, hyper=base.hyper)
+    else:  # no prior knowledge: a fresh controller and random input
+        start = SessionStart(search_from=initial_policy(scn, rng, CURVE_SIGMA))
     tag = f"[{NAME} fig 7-7 warm {warm} seed {seed}]"
     # a learning curve, one trial per iteration as in Fig. 7-7: no confirmation trials
-    records = _relearn(scn, system, session, base.policy, warm, INIT_TRIALS - warm, iterations,
-                       lambda s: progress(f"{tag} {s}"), confirm_trials=0)
+    records, _ = _relearn(scn, system, rng, SessionRequest(sigma_pi=CURVE_SIGMA, warm_start_trials=warm), start,
+                          lambda s: progress(f"{tag} {s}"), max_trials=iterations, initial_trials=INIT_TRIALS,
+                          confirm_trials=0)
     return {"warm_start": warm, "seed": seed, "costs": [r["total_cost"] for r in records],
             "kinds": [r["kind"] for r in records], "solved": [bool(r["solved"]) for r in records]}
 

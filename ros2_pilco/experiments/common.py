@@ -33,7 +33,9 @@ from ros2_pilco.core.storage.dataset import Dataset
 from ros2_pilco.core.gp.model import GPHyper, GPPosterior
 from ros2_pilco.core.sim.noise import NoiseSchedule
 from ros2_pilco.core.learning import offline
-from ros2_pilco.core.learning.offline import SimulatedSystem, save_policy_and_model, versions
+from ros2_pilco.core.learning.offline import save_policy_and_model
+from ros2_pilco.core.sim.system import SimulatedSystem
+from ros2_pilco.core.storage.provenance import versions
 from ros2_pilco.core.storage.persistence import load_artifact, load_dataset, save_dataset
 from ros2_pilco.core.learning.session import PilcoSession, cost_spec, policy_input_variance, rollout_spec
 from ros2_pilco.core.policy.deployable import Policy
@@ -168,6 +170,9 @@ class Learned:
         return s
 
 
+LEARNING_PROCEDURE = 2  # in the key of every learned controller: bump when learning itself changes
+
+
 def learning_settings(scn: Scenario) -> dict[str, Any]:
     """The scenario settings a learning run depends on: all but the A-PILCO section (used only
     after learning) and the free-text description."""
@@ -176,7 +181,7 @@ def learning_settings(scn: Scenario) -> dict[str, Any]:
 
 def cached_learning(root: Path, label: str, scn: Scenario, seed: int, progress: Progress) -> Learned:
     """Learn once per (learning settings, seed); later calls load ``root/<tag>/``."""
-    tag = f"{label}-seed{seed}-{digest([learning_settings(scn), seed])}"
+    tag = f"{label}-seed{seed}-{digest([learning_settings(scn), seed, LEARNING_PROCEDURE])}"
     d = root / tag
     done = d / "learn.json"
     if done.exists():

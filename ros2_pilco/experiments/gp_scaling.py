@@ -22,7 +22,7 @@ MODES = ("one_at_a_time", "batched", "multiprocess")
 
 
 def _data(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    from ros2_pilco.core.learning.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
     from ros2_pilco.core.learning.session import PilcoSession
     from ros2_pilco.core.config.scenario import load_scenario
 

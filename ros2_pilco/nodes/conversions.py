@@ -36,11 +36,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt64MultiArray
 
 from ros2_pilco.core.prediction.features import StateLayout
-from ros2_pilco.core.gp.model import GPPosterior, check_posterior
+from ros2_pilco.core.gp.model import GPPosterior, check_posterior, posterior_from_arrays
 from ros2_pilco.core.storage.persistence import FORMAT_VERSION
 from ros2_pilco.core.sim.plants import PLANTS
 from ros2_pilco.core.policy.deployable import Policy
-from ros2_pilco_msgs.msg import GPModel, NamedArray
+from ros2_pilco_msgs.action import Relearn
+from ros2_pilco_msgs.msg import GPModel, LearnerStatus, NamedArray
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
 
 # ------------------------------------------------------------------------------ QoS
@@ -369,7 +370,7 @@ def model_from_msg(msg: GPModel, state_dim: int, action_dim: int,
         raise ConversionError(f"model lacks arrays {missing}")
     try:
         lay = StateLayout(int(msg.state_dim), tuple(int(i) for i in msg.angle_indices))
-        post = GPPosterior(a["X"], a["beta"], None, a["log_ell"], a["log_sf"], a["log_sn"])
+        post = posterior_from_arrays(a, with_iK=False)
         e, _, d_in = check_posterior(post, need_iK=False)
     except ValueError as e:
         raise ConversionError(f"invalid model: {e}") from None
@@ -414,3 +415,39 @@ def diagnostic_status(name: str, level: bytes, message: str, values: Mapping[str
 
 def diagnostic_values(status: DiagnosticStatus) -> dict[str, str]:
     return {kv.key: kv.value for kv in status.values}
+
+
+# ------------------------------------------------------------------ learner progress
+def _finite_or_nan(value: float) -> float:
+    return float(value) if math.isfinite(value) else float("nan")
+
+
+def learner_status(progress: Any, stamp: Time, *, data_points: int, model_seconds: float, policy_seconds: float,
+                   sigma_pi: float, solved: bool, message: str) -> LearnerStatus:
+    """A session's progress (``core.learning.progress.SessionProgress``) -> ros2_pilco_msgs/LearnerStatus."""
+    msg = LearnerStatus()
+    msg.header.stamp = stamp
+    msg.session, msg.trial, msg.phase = int(progress.session), int(progress.trial), str(progress.phase)
+    msg.data_points = int(data_points)
+    msg.trial_costs = [float(c) for c in progress.costs]
+    msg.last_model_seconds, msg.last_policy_seconds = float(model_seconds), float(policy_seconds)
+    msg.sigma_pi, msg.solved, msg.message = float(sigma_pi), bool(solved), message
+    msg.policy_trials, msg.max_trials = int(progress.policy_trials), int(progress.max_trials)
+    searching = progress.phase == "optimising_policy"
+    msg.search_iteration = int(progress.iteration) if searching else 0
+    msg.search_max_iterations = int(progress.max_iterations) if searching else 0
+    msg.best_predicted_cost = _finite_or_nan(progress.best_cost) if searching else float("nan")
+    msg.eta_seconds = _finite_or_nan(progress.eta_seconds)
+    return msg
+
+
+def relearn_feedback(progress: Any) -> Relearn.Feedback:
+    """A session's progress -> ros2_pilco_msgs/Relearn feedback."""
+    fb = Relearn.Feedback()
+    fb.session, fb.phase, fb.trial = int(progress.session), str(progress.phase), int(progress.trial)
+    fb.policy_trials, fb.max_trials = int(progress.policy_trials), int(progress.max_trials)
+    fb.iteration, fb.max_iterations = int(progress.iteration), int(progress.max_iterations)
+    fb.best_predicted_cost = _finite_or_nan(progress.best_cost)
+    fb.eta_seconds = _finite_or_nan(progress.eta_seconds)
+    fb.trial_costs = [float(c) for c in progress.costs]
+    return fb

@@ -9,8 +9,11 @@ noisy measurement, not the true state as in appendix B-2) to the windowed chi-sq
 tracker (Eqs. (7-4), (7-5), ``core.tracker``). Publishes ``~/status``
 (ros2_pilco_msgs/TrackerStatus) per sample and ``/diagnostics``; when the decision rule
 fires and keeps holding for ``retrain.settle_samples`` samples (so the window holds only
-post-change residuals and sigma_hat estimates the NEW noise level) it calls
-``learner/retrain`` with that sigma_hat, at most once per cooldown.
+post-change residuals and sigma_hat estimates the NEW noise level) it sends the learner a
+``learner/relearn`` goal (ros2_pilco_msgs/Relearn action) with that sigma_hat, at most once
+per cooldown, and only while the learner reports a policy in operation on
+``learner/status``: before that, the residuals of a model learned from a few trials say
+little about the noise, and the monitor reports that it is warming up.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.action import ActionClient
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -29,8 +33,8 @@ from ros2_pilco.core.apilco.tracker import TrackerConfig, VarianceTracker
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare, declare_scenario
 from ros2_pilco.nodes.runtime import run_node
-from ros2_pilco_msgs.msg import GPModel, TrackerStatus
-from ros2_pilco_msgs.srv import Retrain
+from ros2_pilco_msgs.msg import GPModel, LearnerStatus, TrackerStatus
+from ros2_pilco_msgs.action import Relearn
 
 _TRACKER_PARAMS = {"window", "confidence", "weights", "excluded_states", "decision", "k", "consecutive", "sigma_pi"}
 
@@ -70,8 +74,10 @@ class MonitorNode(Node):
             ParamSpec("sigma_pi", 0.0, "sigma_eps,pi in Eq. (7-4); 0: take it from the received model", 0.0, 100.0),
             ParamSpec("normalise_residuals", True, "divide residuals by sqrt(1 + sum_k (I+J)^2) before tracking "
                       "(measured, not true, prediction inputs; see core/apilco/residuals.py)"),
-            ParamSpec("retrain.enabled", bool(a.enabled), "call the learner's retrain service when the rule fires"),
-            ParamSpec("retrain.service", "learner/retrain", "Retrain service to call (relative to the namespace)"),
+            ParamSpec("retrain.enabled", bool(a.enabled), "send the learner a relearn goal when the rule fires"),
+            ParamSpec("retrain.action", "learner/relearn", "Relearn action of the learner (relative to the namespace)"),
+            ParamSpec("retrain.learner_status", "learner/status", "the learner's status topic: goals are sent only "
+                      "while it reports phase 'operating'", read_only=True),
             ParamSpec("retrain.cooldown", 30.0, "minimum wall seconds between retrain requests", 0.0, 1e6),
             ParamSpec("retrain.settle_samples", int(a.window), "after the rule first fires, wait this many samples "
                       "(rule still holding) so the window holds only post-change residuals and sigma_hat "
@@ -96,6 +102,7 @@ class MonitorNode(Node):
         self.fired_at: int | None = None  # tracker sample count when the rule started holding
         self.pending = None
         self.last_answer = ""
+        self.learner_phase = ""
         self.update_ms = 0.0
 
         self.pub_status = self.create_publisher(TrackerStatus, "~/status", conv.STATUS_QOS)
@@ -103,11 +110,13 @@ class MonitorNode(Node):
         self.create_subscription(JointState, "joint_states", self._on_state, conv.SENSOR_QOS)
         self.create_subscription(Float64MultiArray, "effort_command", self._on_command, conv.SENSOR_QOS)
         self.create_subscription(GPModel, "model", self._on_model, conv.LATCHED_QOS)
-        self.retrain = self.create_client(Retrain, v["retrain.service"])
+        self.retrain = ActionClient(self, Relearn, v["retrain.action"])
+        self.create_subscription(LearnerStatus, v["retrain.learner_status"], self._on_learner_status,
+                                 conv.STATUS_QOS)
         self.diag_timer = self.create_timer(v["diagnostics_period"], self._publish_diagnostics)
         self.get_logger().info(f"monitor for {scn.plant.name}: N={v['window']}, confidence={v['confidence']}, "
                                f"weights={v['weights']}, excluded={v['excluded_states']}, decision={v['decision']}, "
-                               f"retrain {'on' if v['retrain.enabled'] else 'off'} via {self.retrain.srv_name}")
+                               f"retrain {'on' if v['retrain.enabled'] else 'off'} via {v['retrain.action']}")
 
     # ---------------------------------------------------------------- parameters
     def _validate(self, cand: Values, changed: set[str]) -> None:
@@ -117,9 +126,9 @@ class MonitorNode(Node):
     def _apply(self, v: Values, changed: set[str]) -> None:
         if changed & _TRACKER_PARAMS and self.model is not None:
             self._new_tracker()
-        if "retrain.service" in changed:
-            self.destroy_client(self.retrain)
-            self.retrain = self.create_client(Retrain, v["retrain.service"])
+        if "retrain.action" in changed:
+            self.retrain.destroy()
+            self.retrain = ActionClient(self, Relearn, v["retrain.action"])
         if "diagnostics_period" in changed:
             self.destroy_timer(self.diag_timer)
             self.diag_timer = self.create_timer(v["diagnostics_period"], self._publish_diagnostics)
@@ -202,6 +211,9 @@ class MonitorNode(Node):
         self._publish_status(s.stamp_ns, triggered=self.status.triggered)
 
     # ---------------------------------------------------------------- decision
+    def _on_learner_status(self, msg: LearnerStatus) -> None:
+        self.learner_phase = msg.phase
+
     def _maybe_retrain(self) -> None:
         v = self.params.values
         now = time.monotonic()
@@ -209,32 +221,51 @@ class MonitorNode(Node):
             return
         if self.fired_at is None or self.status.sample_count - self.fired_at < v["retrain.settle_samples"]:
             return
-        if not self.retrain.service_is_ready():
-            self.get_logger().warning(f"decision rule fired but {self.retrain.srv_name} is not available",
+        if self.learner_phase != "operating":
+            self.last_answer = f"warming up: the learner is {self.learner_phase or 'not reporting'}, no policy " \
+                               "in operation to relearn yet"
+            self.get_logger().debug(self.last_answer)
+            return
+        if not self.retrain.server_is_ready():
+            self.get_logger().warning(f"decision rule fired but {v['retrain.action']} is not available",
                                       throttle_duration_sec=10.0)
             return
         st = self.status
         states = [i for i in st.out_of_bounds.nonzero()[0].tolist()]
         side = "above" if st.direction[st.out_of_bounds].sum() > 0 else "below"
-        req = Retrain.Request(sigma_pi=float(st.sigma_hat), warm_start_trials=int(v["retrain.warm_start_trials"]),
-                              variance_trial=bool(v["retrain.variance_trial"]),
-                              reason=f"A-PILCO: chi2 {side} the {self.params.values['confidence']:g} bounds on "
-                                     f"states {states}; sigma_hat={st.sigma_hat:.4g}, sigma_pi={self._sigma_pi():.4g}")
+        goal = Relearn.Goal(sigma_pi=float(st.sigma_hat), warm_start_trials=int(v["retrain.warm_start_trials"]),
+                            variance_trial=bool(v["retrain.variance_trial"]),
+                            reason=f"A-PILCO: chi2 {side} the {self.params.values['confidence']:g} bounds on "
+                                   f"states {states}; sigma_hat={st.sigma_hat:.4g}, sigma_pi={self._sigma_pi():.4g}")
         self.last_call_wall = now
         self.counts["retrain_calls"] += 1
-        self.get_logger().warning(f"requesting retrain: {req.reason}")
-        self.pending = self.retrain.call_async(req)
-        self.pending.add_done_callback(self._on_retrain_answer)
+        self.get_logger().warning(f"asking the learner to relearn: {goal.reason}")
+        self.pending = self.retrain.send_goal_async(goal)
+        self.pending.add_done_callback(self._on_goal_answer)
 
-    def _on_retrain_answer(self, future) -> None:
+    def _on_goal_answer(self, future) -> None:
+        try:
+            handle = future.result()
+        except Exception as e:  # noqa: BLE001 - a failed call must not crash the monitor
+            self.pending, self.last_answer = None, f"goal failed: {e}"
+        else:
+            if not handle.accepted:
+                self.pending, self.last_answer = None, "goal refused (the learner is busy)"
+            else:
+                self.last_answer = "goal accepted"
+                self.pending = handle.get_result_async()
+                self.pending.add_done_callback(self._on_result)
+        self.get_logger().info(f"relearn: {self.last_answer}")
+
+    def _on_result(self, future) -> None:
         self.pending = None
         try:
-            r = future.result()
-        except Exception as e:  # noqa: BLE001 - a failed call must not crash the monitor
-            self.last_answer = f"call failed: {e}"
+            r = future.result().result
+        except Exception as e:  # noqa: BLE001
+            self.last_answer = f"result failed: {e}"
         else:
-            self.last_answer = f"accepted={r.accepted} session={r.session}: {r.message}"
-        self.get_logger().info(f"retrain answer: {self.last_answer}")
+            self.last_answer = f"session {r.session}: {r.outcome}"
+        self.get_logger().info(f"relearn: {self.last_answer}")
 
     # ---------------------------------------------------------------- outputs
     def _publish_status(self, stamp_ns: int, triggered: bool) -> None:
@@ -271,7 +302,7 @@ class MonitorNode(Node):
         values = {**self.counts, "model_ready": self.model is not None, "sigma_pi": self._sigma_pi(),
                   "sigma_hat": float(st.sigma_hat) if st else float("nan"),
                   "ready": bool(st.ready) if st else False, "update_time_ms": self.update_ms,
-                  "last_retrain_answer": self.last_answer, "jax_loaded": "jax" in sys.modules}
+                  "last_relearn_answer": self.last_answer, "jax_loaded": "jax" in sys.modules}
         if self.model is None:
             level, text = DiagnosticStatus.WARN, "waiting for a GP model"
         elif st is not None and st.triggered:

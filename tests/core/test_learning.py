@@ -36,7 +36,7 @@ def test_second_order_system_reaches_its_target_via_the_cli(tmp_path, capsys):
 
 
 def test_the_summary_names_the_processor_and_its_vector_extension(tmp_path):
-    from ros2_pilco.core.learning.offline import cpu_description
+    from ros2_pilco.core.storage.provenance import cpu_description
 
     x86 = tmp_path / "x86"
     x86.write_text("processor\t: 0\nmodel name\t: Intel(R)  Xeon(R) Gold\nflags\t\t: fpu sse4_2 avx avx2\n\n"
@@ -124,7 +124,7 @@ def test_a_policy_search_predicting_near_maximal_cost_restarts_from_fresh_contro
     import logging
     import re
 
-    from ros2_pilco.core.learning.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
     from ros2_pilco.core.learning.session import PilcoSession
     from ros2_pilco.core.config.scenario import load_scenario
 
@@ -160,7 +160,7 @@ def _session_with_trial_costs(scn, costs, solved=()):
 def _stalled_session_with_a_model(scn):
     """A second-order session stalled at 0.6 H, with a model from 40 random steps and one
     policy search already run (the continued controller gets a head start on a fresh one)."""
-    from ros2_pilco.core.learning.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
 
     session = _session_with_trial_costs(scn, [0.6 * scn.horizon] * 4)
     assert session.stalled()
@@ -209,7 +209,7 @@ def test_a_stalled_session_also_searches_from_a_fresh_controller_and_keeps_the_b
     import logging
     import re
 
-    from ros2_pilco.core.learning.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
     from ros2_pilco.core.config.scenario import load_scenario
 
     scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
@@ -250,7 +250,7 @@ def test_with_sigma_pi_changes_the_gp_controllers_noise_but_not_what_it_does():
 def test_a_stall_above_the_explore_fraction_runs_the_fresh_controllers_result(caplog):
     """learning.stall_explore_above (0.5 of H): a session stuck at a high cost explores with the
     fresh controller's search result even when the continued controller predicts less."""
-    from ros2_pilco.core.learning.offline import SimulatedSystem
+    from ros2_pilco.core.sim.system import SimulatedSystem
     from ros2_pilco.core.config.scenario import load_scenario
 
     scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
@@ -363,7 +363,7 @@ def test_the_first_relearning_search_also_runs_from_fresh_controllers_and_keeps_
     import logging
     import re
 
-    from ros2_pilco.core.learning.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
     from ros2_pilco.core.learning.session import PilcoSession
     from ros2_pilco.core.config.scenario import load_scenario
 

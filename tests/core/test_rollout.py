@@ -26,7 +26,7 @@ from ros2_pilco.core.config.scenario import load_scenario  # noqa: E402
 
 def _cartpole_model(rng, n=60, noise=1e-3):
     """A GP model trained-free on random cart-pole transitions (fixed sensible hypers)."""
-    from ros2_pilco.core.learning.offline import SimulatedSystem, collect_random
+    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
 
     scn = load_scenario("cartpole").with_overrides({"controller.type": "rbf", "controller.num_basis": 4,
                                                     "horizon": 12})

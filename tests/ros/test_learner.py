@@ -13,7 +13,7 @@ from ros2_pilco.core.storage.persistence import Journal, load_artifact
 from ros2_pilco.core.policy.deployable import Policy
 from ros2_pilco.core.config.scenario import load_scenario
 from ros2_pilco.nodes import conversions as conv
-from ros2_pilco.nodes.learner import load_trial
+from ros2_pilco.core.storage.learner_store import load_trial
 from ros2_pilco_msgs.msg import GPModel, LearnerStatus
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
 from ros2_pilco_msgs.srv import Retrain
@@ -84,7 +84,7 @@ def test_recording_survives_kill_9_and_a_torn_line(ros, tmp_path):
     new = [r["stamp_ns"] for r in after[len(before):]]
     assert len(new) >= 30 and np.all(np.diff(new) == DT_NS) and new[0] > stamps[-1]
     # the core's warning reaches ROS logging (runtime.forward_core_logging)
-    assert re.search(r"\[WARN\] \[[\d.]+\] \[ros2_pilco\]: \[ros2_pilco\.core\.persistence\] .* torn",
+    assert re.search(r"\[WARN\] \[[\d.]+\] \[ros2_pilco\]: \[ros2_pilco\.core\.storage\.persistence\] .* torn",
                      learner.output()), learner.output()[-3000:]
     assert plant.stop() == 0, plant.output()
 
@@ -104,14 +104,15 @@ def test_busy_retrain_short_session_and_resume_in_operation(ros, tmp_path):
     assert first.accepted and first.session == 1, first.message
     # no plant yet: the session waits for plant/reset, so a second request finds it busy
     second = ros.call(Retrain, f"{NS}/learner/retrain", Retrain.Request(reason="again"))
-    assert not second.accepted and second.message.startswith("busy: session 1 is random_trial"), second.message
+    assert not second.accepted and second.message.startswith("busy: session 1 "), second.message
 
     plant = start_node(ros, "plant", params={**common, "mode": "lockstep", "command_timeout": 2.0})
     done = status.wait_for(1, timeout=60, where=lambda m: m.phase == "operating")[-1]
     assert done.session == 1 and done.trial == 1 and done.data_points == 10 and len(done.trial_costs) == 1
     assert abs(done.sigma_pi - 0.02) < 1e-12
-    assert re.search(r"session 1 trial 0 \(random\): data points 10, model 0.0 s, policy 0.0 s, "
-                     r"trial cost \d+\.\d+, solved False", learner.output()), learner.output()
+    trials = [r for r in Journal(data / "journal.jsonl").replay() if r["type"] == "trial"]
+    assert [(r["session"], r["trial"], r["kind"], r["steps"], r["solved"]) for r in trials] == \
+        [(1, 0, "random", 10, False)] and np.isfinite(trials[0]["cost"])
     obs, act, meta = load_trial(data / "trials" / "s001_t000_random.npz")
     assert obs.shape == (11, 4) and act.shape == (10, 1) and meta["kind"] == "random"
     assert np.all(np.abs(act) <= load_scenario(scn).controller.u_max) and np.std(act) > 1.0
@@ -130,11 +131,13 @@ def test_busy_retrain_short_session_and_resume_in_operation(ros, tmp_path):
     done2 = status.wait_for(1, timeout=60, where=lambda m: m.phase == "operating" and m.session == 2)[-1]
     assert done2.trial == 2 and done2.data_points == 10 and abs(done2.sigma_pi - 0.03) < 1e-12
     v_obs, v_act, v_meta = load_trial(data / "trials" / "s002_t000_variance.npz")
-    assert v_obs.shape == (11, 4) and np.all(v_act == 0.0)  # variance_trial_duration 1 s = 10 steps
+    assert v_obs.shape == (31, 4) and np.all(v_act == 0.0)  # 1 s of zero input, but at least apilco.window = 30 steps
     w_obs, w_act, _ = load_trial(data / "trials" / "s002_t001_warm_start.npz")
     old = Policy.from_arrays(*load_artifact(data / "policies" / "s002_start.npz", "policy"))
     np.testing.assert_allclose(w_act, old.action(w_obs[:-1]), rtol=1e-9, atol=1e-9)
-    assert "variance trial without a model" in learner.output()
+    variance = next(r for r in Journal(data / "journal.jsonl").replay() if r["type"] == "trial"
+                    and r["session"] == 2 and r["kind"] == "variance")
+    assert "sigma_estimate" not in variance  # no model yet: no estimate, sigma_pi stays the requested 0.03
     assert learner.stop() == 0, learner.output()
 
     # restart on the same directory: the finished session goes straight to operation
@@ -169,7 +172,6 @@ def test_with_keep_data_a_relearning_model_also_learns_from_the_earlier_sessions
     # policy and any confirmation trials (10 each); with keep_data off the first 20 would be missing
     assert len(second.trial_costs) >= 2 and second.data_points == 20 + 10 * len(second.trial_costs), second
     out = learner.output()
-    assert "session 2: the model keeps 2 trials of earlier sessions (20 data points" in out, out[-3000:]
     # still a relearning session: its new policy is judged against the old one's warm-start cost
     cost = second.trial_costs[0]
     assert re.search(rf"session 2 trial \d+: the new policy .* the old one \(.*old policy {cost:.3f} under this noise",
@@ -196,7 +198,7 @@ def test_a_variance_trial_at_unchanged_noise_is_a_false_alarm_and_a_real_change_
     first = status.wait_for(1, timeout=240, where=lambda m: m.phase == "operating" and m.session == 1)[-1]
     assert first.trial == 2 and abs(first.sigma_pi - 0.01) < 1e-12  # 1 random + 1 policy trial
     # the core's INFO log of the GP training comes out through the node's logger
-    assert re.search(r"\[INFO\] \[[\d.]+\] \[pilco\.learner\]: \[ros2_pilco\.core\.gp_training\] trained 2 GPs",
+    assert re.search(r"\[INFO\] \[[\d.]+\] \[pilco\.learner\]: \[ros2_pilco\.core\.gp\.training\] trained 2 GPs",
                      learner.output()), learner.output()[-3000:]
 
     models = ros.subscribe(GPModel, f"{NS}/model", conv.LATCHED_QOS)
@@ -205,7 +207,6 @@ def test_a_variance_trial_at_unchanged_noise_is_a_false_alarm_and_a_real_change_
     assert ros.call(Retrain, f"{NS}/learner/retrain", req).accepted
     second = status.wait_for(1, timeout=120, where=lambda m: m.phase == "operating" and m.session == 2)[-1]
     assert second.trial == 1 and abs(second.sigma_pi - 0.01) < 1e-12, second  # only the variance trial
-    assert "the trigger was a false alarm" in learner.output(), learner.output()[-3000:]
     ends = [r for r in Journal(data / "journal.jsonl").replay() if r["type"] == "session_end"]
     assert ends[-1]["session"] == 2 and ends[-1]["reason"] == "false alarm"
     assert not (data / "trials" / "s002_t001_warm_start.npz").exists()

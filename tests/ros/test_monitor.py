@@ -1,8 +1,8 @@
-"""Monitor node over real DDS: chi-square tracking on a known model and the retrain trigger.
+"""Monitor node over real DDS: chi-square tracking on a known model and the relearn trigger.
 
 Plant (linear second-order system, lockstep) + controller (random input) + monitor, with a
-GP model of the plant published by the test and a fake ``learner/retrain`` service hosted
-by the test's probe node.
+GP model of the plant published by the test, and a fake learner hosted by the test's probe
+node: a ``learner/relearn`` action server and a ``learner/status`` publisher.
 """
 
 from __future__ import annotations
@@ -15,8 +15,10 @@ from diagnostic_msgs.msg import DiagnosticArray
 from ros2_pilco.core.config.scenario import load_scenario
 from ros2_pilco.core.apilco.tracker import chi2_bounds
 from ros2_pilco.nodes import conversions as conv
-from ros2_pilco_msgs.msg import GPModel, TrackerStatus
-from ros2_pilco_msgs.srv import Retrain
+from rclpy.action import ActionServer
+
+from ros2_pilco_msgs.action import Relearn
+from ros2_pilco_msgs.msg import GPModel, LearnerStatus, TrackerStatus
 from tests.ros.harness import wait_until
 from tests.ros.node_helpers import (NS, diag, model_msg_for, second_order_gp, second_order_scenario,
                                     set_params, start_node)
@@ -27,16 +29,17 @@ SIGMA = 0.01
 
 def test_chi2_tracks_known_noise_and_a_sigma_step_triggers_retrain(ros, tmp_path):
     scn = second_order_scenario(tmp_path)
-    calls: list[Retrain.Request] = []
+    calls: list[Relearn.Goal] = []
     lock = threading.Lock()
 
-    def fake_retrain(req: Retrain.Request, resp: Retrain.Response) -> Retrain.Response:
+    def fake_relearn(handle) -> Relearn.Result:
         with lock:
-            calls.append(req)
-        resp.accepted, resp.session, resp.message = True, 2, "fake learner: starting session 2"
-        return resp
+            calls.append(handle.request)
+        handle.succeed()
+        return Relearn.Result(session=2, outcome="solved", handed_over=True)
 
-    ros.node.create_service(Retrain, f"{NS}/learner/retrain", fake_retrain)
+    ActionServer(ros.node, Relearn, f"{NS}/learner/relearn", fake_relearn)
+    learner_status = ros.node.create_publisher(LearnerStatus, f"{NS}/learner/status", conv.STATUS_QOS)
     latched = ros.node.create_publisher(GPModel, f"{NS}/model", conv.LATCHED_QOS)
     latched.publish(model_msg_for(second_order_gp(), 2, 1, sigma_pi=SIGMA))
     status = ros.subscribe(TrackerStatus, f"{NS}/monitor/status", conv.STATUS_QOS)
@@ -72,7 +75,13 @@ def test_chi2_tracks_known_noise_and_a_sigma_step_triggers_retrain(ros, tmp_path
     assert set_params(ros, "plant", noise__std=4 * SIGMA)[0].successful
     status.wait_for(n_step + 2 * N, timeout=30)
     assert set_params(ros, "monitor", **{"retrain.enabled": True})[0].successful
-    wait_until(lambda: len(calls) >= 1, 30, "retrain call")
+    # warming up: while the learner reports no policy in operation, the monitor sends no goal
+    learner_status.publish(LearnerStatus(phase="optimising_policy"))
+    wait_until(lambda: [v for v in diag(diags, f"{NS}/monitor") if v["last_relearn_answer"].startswith(
+        "warming up: the learner is optimising_policy")], 20, "warming up on the monitor's diagnostics")
+    assert not calls
+    learner_status.publish(LearnerStatus(phase="operating"))
+    wait_until(lambda: len(calls) >= 1, 30, "relearn goal")
     req = calls[0]
     assert req.reason.startswith("A-PILCO: chi2 above")
     # one 30-sample window (2 states, lag-1 correlated residuals): sd of sigma_hat ~ 12 %
@@ -80,7 +89,8 @@ def test_chi2_tracks_known_noise_and_a_sigma_step_triggers_retrain(ros, tmp_path
     assert req.warm_start_trials == load_scenario(scn).apilco.warm_start_trials == 2 and not req.variance_trial
     trig = [m for m in status.snapshot()[n_step:] if m.triggered][0]  # the first trigger after the step
     assert trig.chi2[0] > hi and trig.chi2[1] > hi and all(trig.decision_states)
-    wait_until(lambda: "retrain answer: accepted=True session=2" in monitor.output(), 10, "answer logged")
+    wait_until(lambda: [v for v in diag(diags, f"{NS}/monitor") if v["last_relearn_answer"] == "session 2: solved"],
+               20, "the goal's result on the monitor's diagnostics")
     # cooldown: the rule keeps firing but no second call; the tracked sigma follows the new noise
     n = len(status)
     post = status.wait_for(n + 1500, timeout=120)[n:]

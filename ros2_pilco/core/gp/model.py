@@ -18,7 +18,7 @@ never imports JAX, so the run-time monitor node can use :func:`predict`.
 from __future__ import annotations
 
 import logging
-from typing import NamedTuple
+from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
@@ -58,6 +58,13 @@ class GPPosterior(NamedTuple):
     log_ell: Array  # [E, Din]
     log_sf: Array  # [E]
     log_sn: Array  # [E]
+
+
+def posterior_from_arrays(arrays: Mapping[str, Any], with_iK: bool = True) -> GPPosterior:
+    """The posterior stored as named arrays (a ``gp_model`` artefact, a GPModel message);
+    ``with_iK`` False drops the inverse Gram matrices (models used for means only)."""
+    iK = arrays.get("iK") if with_iK else None
+    return GPPosterior(arrays["X"], arrays["beta"], iK, arrays["log_ell"], arrays["log_sf"], arrays["log_sn"])
 
 
 # ----------------------------------------------------------------- validation

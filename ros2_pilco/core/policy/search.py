@@ -14,7 +14,7 @@ import functools
 import logging
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 from scipy.optimize import Bounds, minimize
@@ -125,9 +125,27 @@ def release_compiled_if_crowded(fraction: float = 0.6) -> bool:
     return True
 
 
+class SearchProgress(NamedTuple):
+    """Where a policy search is: after ``iteration`` of at most ``max_iterations`` L-BFGS
+    iterations, the lowest predicted cost so far, wall seconds since it started."""
+
+    iteration: int
+    max_iterations: int
+    best_cost: float
+    seconds: float
+
+    @property
+    def eta_seconds(self) -> float:
+        """Seconds left at the pace so far if the search runs all its iterations (an upper
+        estimate: L-BFGS often converges earlier)."""
+        if self.iteration <= 0:
+            return float("nan")
+        return self.seconds / self.iteration * max(0, self.max_iterations - self.iteration)
+
+
 def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m0: np.ndarray,
                     s0: np.ndarray, spec: RolloutSpec, *, max_iter: int = 150, max_seconds: float = 0.0,
-                    progress: Callable[[str], None] | None = None,
+                    progress: Callable[[SearchProgress], None] | None = None,
                     should_stop: Callable[[], None] | None = None,
                     obs_var: np.ndarray | None = None) -> PolicySearchResult:
     """Minimise J(ψ) from ``policy0`` (log length-scales kept in
@@ -181,8 +199,8 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
 
     def callback(xk: np.ndarray) -> None:
         it["k"] += 1
-        if progress is not None and it["k"] % 25 == 0:
-            progress(f"policy search iteration {it['k']}: J = {best['f']:.4f}")
+        if progress is not None:
+            progress(SearchProgress(it["k"], int(max_iter), float(best["f"]), time.perf_counter() - start))
 
     # maxls 50 (scipy's default 20): along the first search direction of a GP-controller policy
     # (cart-pole relearning, sparse model, σ_ε,π = 0.04) J rose from 9.15 to 17.8 within a step of

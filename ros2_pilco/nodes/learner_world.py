@@ -1,0 +1,203 @@
+"""The ROS graph as the learner's world: one trial = controller mode, plant reset, H samples.
+
+:class:`RosTrials` is the :class:`~ros2_pilco.core.learning.runner.TrialRunner` of the learner
+node. For a trial it publishes the policy (and waits until the controller reports it), sets
+the controller's ``mode`` (SetParameters), resets the plant (``plant/reset``) and assembles
+the trial from the ``joint_states`` stream (:class:`Collector`). A trial that cannot be
+recorded (a gap in the stream, a foreign reset, a timeout, a service error) is retried up
+to ``max_trial_retries`` times. Everything here runs in the learner's worker thread.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any, Callable
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from std_srvs.srv import Trigger
+
+from ros2_pilco.core.learning.runner import Trial, TrialSpec
+from ros2_pilco.core.policy.deployable import Policy
+from ros2_pilco.nodes import conversions as conv
+
+CONTROLLER_MODE = {"random": "random", "warm_start": "policy", "policy": "policy", "confirm": "policy",
+                   "variance": "zero"}
+
+
+class TrialFailed(Exception):
+    """A trial could not be recorded (gap in the stream, foreign reset, timeout, service error)."""
+
+
+class Collector:
+    """Assembles one trial of H steps from the sample stream, starting at the reset sample.
+
+    Installed before the plant is reset (in lockstep the trial may be under way before the
+    reset answer arrives): samples are buffered until :meth:`arm` names the first stamp.
+    """
+
+    def __init__(self, steps: int, dt_ns: int) -> None:
+        self.steps, self.dt_ns = steps, dt_ns
+        self.first: int | None = None
+        self.pending: list[conv.Sample] = []
+        self.obs: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
+        self.last = -1
+        self.error: str | None = None
+        self.done = threading.Event()
+        self._lock = threading.Lock()
+
+    def arm(self, first_stamp_ns: int) -> None:
+        with self._lock:
+            self.first = first_stamp_ns
+            for s in self.pending:
+                self._add(s)
+            self.pending = []
+
+    def add(self, s: conv.Sample) -> None:
+        with self._lock:
+            if self.first is None:
+                self.pending.append(s)
+            else:
+                self._add(s)
+
+    def _add(self, s: conv.Sample) -> None:
+        assert self.first is not None
+        if self.done.is_set() or s.stamp_ns < self.first:
+            return
+        if not self.obs:
+            if s.stamp_ns != self.first or not s.episode_start:
+                return self._fail(f"expected the reset sample at {self.first} ns, got {s.stamp_ns} ns")
+            self.obs.append(s.state)
+        elif s.episode_start:
+            return self._fail(f"the plant was reset during the trial (at {s.stamp_ns} ns)")
+        elif s.stamp_ns - self.last != self.dt_ns:
+            return self._fail(f"missed samples between {self.last} and {s.stamp_ns} ns")
+        else:
+            self.obs.append(s.state)
+            self.actions.append(s.effort)  # type: ignore[arg-type]
+        self.last = s.stamp_ns
+        if len(self.actions) == self.steps:
+            self.done.set()
+
+    def _fail(self, why: str) -> None:
+        self.error = why
+        self.done.set()
+
+
+class RosTrials:
+    """Trials over the ROS graph for the learner node (its worker thread calls :meth:`run_trial`).
+
+    ``values``: the node's live parameter values; ``check_stop`` raises when the session must
+    end (shutdown, cancel); ``acked`` returns the (session, trial) of the policy the
+    controller reports on /diagnostics; ``publish_policy(policy, trial)`` sends one out and
+    returns the (session, trial) it carries; ``operating`` returns the policy in operation
+    (the controller returns to it after a random or variance trial, else to zero input).
+    """
+
+    def __init__(self, node: Node, values: dict[str, Any], dt: float, check_stop: Callable[[], None],
+                 publish_policy: Callable[[Policy, int], tuple[int, int]],
+                 acked: Callable[[], tuple[int, int] | None], operating: Callable[[], Policy | None],
+                 callback_group: Any) -> None:
+        self.node = node
+        self.values = values
+        self.dt, self.dt_ns = dt, conv.dt_ns(dt)
+        self.check_stop = check_stop
+        self.publish_policy = publish_policy
+        self.acked = acked
+        self.operating = operating
+        self.collector: Collector | None = None
+        self.trial_index = 0  # set by the node before each trial (journal naming)
+        self.reset_client = node.create_client(Trigger, values["plant_reset_service"], callback_group=callback_group)
+        self.ctrl_params = AsyncParameterClient(node, values["controller_node"], callback_group=callback_group)
+        name = values["controller_node"]
+        self.controller_fqn = name if name.startswith("/") else f"{node.get_namespace().rstrip('/')}/{name}"
+
+    def feed(self, sample: conv.Sample) -> None:
+        """A recorded sample (from the node's subscription)."""
+        c = self.collector
+        if c is not None:
+            c.add(sample)
+
+    # -- TrialRunner ------------------------------------------------------------------------
+    def run_trial(self, spec: TrialSpec) -> Trial:
+        retries = int(self.values["max_trial_retries"])
+        for attempt in range(retries + 1):
+            self.check_stop()
+            try:
+                return self._attempt(spec)
+            except TrialFailed as e:
+                self.collector = None
+                self.node.get_logger().warning(f"trial {self.trial_index} ({spec.kind}) attempt {attempt + 1}/"
+                                               f"{retries + 1} failed: {e}")
+        raise TrialFailed(f"trial {self.trial_index} ({spec.kind}) failed {retries + 1} times")
+
+    def _attempt(self, spec: TrialSpec) -> Trial:
+        mode = CONTROLLER_MODE[spec.kind]
+        if mode == "policy":
+            assert spec.policy is not None
+            self.wait_for_ack(*self.publish_policy(spec.policy, self.trial_index))
+        self.set_controller_mode(mode)
+        c = Collector(spec.steps, self.dt_ns)
+        self.collector = c
+        _, _, stamp = self._reset_plant()
+        c.arm(stamp)
+        timeout = self.values["trial_timeout"] or 3 * spec.steps * self.dt + 30
+        self.wait(c.done.is_set, timeout, f"{spec.steps} samples of the trial")
+        self.collector = None
+        if c.error:
+            raise TrialFailed(c.error)
+        if mode != "policy":  # while the learner learns, the controller runs the policy at hand
+            self.set_controller_mode("policy" if self.operating() is not None else "zero", strict=False)
+        return Trial(np.array(c.obs), np.array(c.actions))
+
+    # -- ROS helpers ----------------------------------------------------------------------
+    def wait(self, done: Callable[[], bool], timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not done():
+            self.check_stop()
+            if time.monotonic() > deadline:
+                raise TrialFailed(f"timed out after {timeout:g} s waiting for {what}")
+            time.sleep(0.01)
+
+    def _call(self, future: Any, what: str) -> Any:
+        self.wait(future.done, self.values["service_timeout"], what)
+        try:
+            return future.result()
+        except Exception as e:  # noqa: BLE001
+            raise TrialFailed(f"{what} failed: {e}") from None
+
+    def set_controller_mode(self, mode: str, strict: bool = True) -> None:
+        try:
+            self.wait(self.ctrl_params.services_are_ready, self.values["service_timeout"],
+                      f"parameter services of {self.controller_fqn}")
+            res = self._call(self.ctrl_params.set_parameters([Parameter("mode", Parameter.Type.STRING, mode)]),
+                             f"setting {self.controller_fqn} mode")
+            if not res.results or not res.results[0].successful:
+                raise TrialFailed(f"controller refused mode {mode}: {res.results[0].reason if res.results else ''}")
+        except TrialFailed:
+            if strict:
+                raise
+            self.node.get_logger().warning(f"could not set the controller to {mode}")
+
+    def _reset_plant(self) -> tuple[int, int, int]:
+        self.wait(self.reset_client.service_is_ready, self.values["service_timeout"],
+                  f"service {self.reset_client.srv_name}")
+        res = self._call(self.reset_client.call_async(Trigger.Request()), "plant reset")
+        if not res.success:
+            raise TrialFailed(f"plant reset failed: {res.message}")
+        try:
+            return conv.parse_reset_message(res.message)
+        except ValueError as e:
+            raise TrialFailed(str(e)) from None
+
+    def wait_for_ack(self, session: int, trial: int) -> None:
+        """Until the controller reports policy (session, trial) on /diagnostics (a warning after the timeout)."""
+        try:
+            self.wait(lambda: self.acked() == (session, trial), self.values["policy_ack_timeout"],
+                      "the controller to report the new policy")
+        except TrialFailed as e:
+            self.node.get_logger().warning(f"{e}; continuing")
