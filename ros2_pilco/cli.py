@@ -135,7 +135,10 @@ def cmd_launch(args: argparse.Namespace) -> int:
         overrides[node][key] = value
     specs = node_specs(args.nodes, namespace=args.namespace, params_file=params, overrides=overrides,
                        blas_threads=args.blas_threads)
-    return Launcher(specs, respawn=args.respawn).run()
+    from ros2_pilco.telemetry.cli import launch_specs  # --record, --dashboard
+
+    first, last = launch_specs(args)
+    return Launcher(first + specs + last, respawn=args.respawn).run()
 
 
 def cmd_echo(args: argparse.Namespace) -> int:
@@ -241,6 +244,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--blas-threads", type=int, default=1,
                     help="BLAS/OpenMP threads per node (OPENBLAS/OMP/MKL_NUM_THREADS, unless already set in the "
                          "environment); 0: leave the environment alone")
+    from ros2_pilco.telemetry.cli import add_commands, add_launch_arguments
+
+    add_launch_arguments(sp)
     sp.set_defaults(func=cmd_launch)
 
     sp = sub.add_parser("echo", help="print messages of a topic (like `ros2 topic echo`)",
@@ -250,6 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--count", type=int, default=0, help="stop after this many messages (0: run until Ctrl-C)")
     sp.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for a publisher to appear")
     sp.set_defaults(func=cmd_echo)
+    add_commands(sub)  # record, plot, dashboard
     return p
 
 

@@ -43,6 +43,7 @@ class NodeSpec:
     name: str
     argv: list[str]
     env: dict[str, str] = field(default_factory=dict)  # added to (and overriding) os.environ
+    stop_last: bool = False  # stopped after the others have exited (a recorder sees their last messages)
 
 
 @dataclass
@@ -150,11 +151,16 @@ class Launcher:
         return 0
 
     def _shutdown(self) -> None:
-        for run in self._running.values():
+        runs = list(self._running.items())
+        for group in ([r for r in runs if not r[1].spec.stop_last], [r for r in runs if r[1].spec.stop_last]):
+            self._stop_group(group)
+
+    def _stop_group(self, group: list[tuple[str, _Running]]) -> None:
+        for _, run in group:
             if run.proc.poll() is None:
                 run.proc.send_signal(signal.SIGINT)
         deadline = time.monotonic() + self.stop_timeout
-        for name, run in self._running.items():
+        for name, run in group:
             try:
                 run.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:

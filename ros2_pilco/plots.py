@@ -51,7 +51,8 @@ def trajectory(times, states, actions, state_names: Sequence[str], path: Path, t
     return save(fig, path)
 
 
-def adaptation(summary: dict[str, Any], out: Path) -> list[Path]:
+def adaptation(summary: dict[str, Any], out: Path, time_label: str = "operation time [s]",
+               cost_label: str = "operation trials") -> list[Path]:
     """Figs. 7-1/7-2 style: tracked vs true σ, χ² per state with bounds, cost over time with events."""
     import numpy as np
 
@@ -78,7 +79,7 @@ def adaptation(summary: dict[str, Any], out: Path) -> list[Path]:
     ax.plot(t, [np.nan if v is None else v for v in s["sigma_hat"]], "tab:green", label="tracked σ̂ (Eq. 7-5)")
     ax.plot(t, [np.nan if v is None else v for v in s["sigma_pi"]], "tab:blue", lw=1, label="σ_ε,π of the controller")
     mark(ax)
-    ax.set_xlabel("operation time [s]")
+    ax.set_xlabel(time_label)
     ax.set_ylabel("standard deviation")
     ax.legend(frameon=False, fontsize=8)
     paths.append(save(fig, out / "sigma_tracking.png"))
@@ -92,15 +93,15 @@ def adaptation(summary: dict[str, Any], out: Path) -> list[Path]:
     ax.plot(t, [np.nan if v is None else v for v in s["upper"]], "k:", lw=1, label="99 % bounds")
     mark(ax)
     ax.set_yscale("log")
-    ax.set_xlabel("operation time [s]")
+    ax.set_xlabel(time_label)
     ax.legend(frameon=False, fontsize=7, ncol=3)
     paths.append(save(fig, out / "chi2.png"))
 
     fig, ax = plt.subplots(figsize=(7, 3.4))
     op = [r for r in summary["trials"] if "operate_time" in r]
-    ax.plot([r["operate_time"] for r in op], [r["total_cost"] for r in op], "o-", ms=3, label="operation trials")
+    ax.plot([r["operate_time"] for r in op], [r["total_cost"] for r in op], "o-", ms=3, label=cost_label)
     mark(ax)
-    ax.set_xlabel("operation time [s]")
+    ax.set_xlabel(time_label)
     ax.set_ylabel("total cost per trial")
     ax.legend(frameon=False, fontsize=8)
     paths.append(save(fig, out / "cost_over_time.png"))

@@ -259,6 +259,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--repair", metavar="BROKEN_MCAP", default=None,
                    help="do not record: rewrite a recording cut short by a crash (no summary) with its index "
                         "into --output")
+    p.add_argument("--ros-args", nargs=argparse.REMAINDER, dest="ros_args", default=[],
+                   help="ROS arguments for the node, e.g. --ros-args -p use_sim_time:=true")
 
 
 def options_from_args(args: argparse.Namespace) -> RecorderOptions:
@@ -274,8 +276,9 @@ def options_from_args(args: argparse.Namespace) -> RecorderOptions:
                            compression=args.compression, queue_depth=args.queue_depth, metadata=meta)
 
 
-def run(args: argparse.Namespace, ros_args: Sequence[str] = ()) -> int:
+def run(args: argparse.Namespace) -> int:
     """``ros2-pilco record``: record until Ctrl-C (or repair a file with ``--repair``)."""
+    ros_args = list(args.ros_args or [])
     if args.repair:
         from ros2_pilco.telemetry.recording import repair
 
@@ -291,27 +294,17 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] = ()) -> int:
     return run_node(lambda: make_recorder_node(opts), [sys.argv[0], "--ros-args", *ros_args] if ros_args else None)
 
 
-def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
-    """(own arguments, arguments after ``--ros-args``)."""
-    argv = list(argv)
-    if "--ros-args" in argv:
-        i = argv.index("--ros-args")
-        return argv[:i], argv[i + 1:]
-    return argv, []
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m ros2_pilco.telemetry.recorder`` / ``ros2 run ros2_pilco recorder``; Ctrl-C during
     the imports exits 0 like the nodes (``nodes.start``)."""
     from ros2_pilco.nodes.start import _interrupted
 
     signal.signal(signal.SIGINT, _interrupted)
-    own, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(prog="ros2-pilco record", description=__doc__.splitlines()[0])
     add_arguments(p)
-    args = p.parse_args(own)
+    args = p.parse_args(sys.argv[1:] if argv is None else argv)
     try:
-        return run(args, ros_args)
+        return run(args)
     except (ValueError, OSError) as exc:
         print(f"ros2-pilco record: error: {exc}", file=sys.stderr)
         return 2
