@@ -123,12 +123,27 @@ class McapSink:
                                          sequence=sequence & 0xFFFFFFFF)
 
     def flush(self) -> None:
-        """Close the chunk in progress, write it and fsync: everything so far survives a crash."""
+        """Close the chunk in progress, write it and fsync: everything so far survives a crash.
+        The fsync runs outside the lock, so messages keep arriving while the disk catches up."""
         with self._lock:
             if self._closed:
                 return
             self._writer.flush()
-            os.fsync(self._file.fileno())
+            fd = self._file.fileno()
+        try:
+            os.fsync(fd)
+        except OSError:  # closed meanwhile: close() synced it
+            pass
+
+    def flush_every(self, period: float, stop: threading.Event) -> threading.Thread:
+        """Flush from a thread of its own every ``period`` s until ``stop`` is set."""
+        def loop() -> None:
+            while not stop.wait(period):
+                self.flush()
+
+        t = threading.Thread(target=loop, name="mcap-flush", daemon=True)
+        t.start()
+        return t
 
     def close(self) -> None:
         with self._lock:
@@ -173,7 +188,8 @@ def make_recorder_node(opts: RecorderOptions):
             self.subs: list[Any] = []
             self.started = time.monotonic()
             self.create_timer(opts.discovery_period, self._discover)
-            self.create_timer(opts.flush_period, self.sink.flush)
+            self.stop_flushing = threading.Event()
+            self.flusher = self.sink.flush_every(opts.flush_period, self.stop_flushing)
             what = ", ".join(opts.topics) if opts.topics else "every topic" if opts.all_topics else \
                 f"every topic under {opts.namespace.rstrip('/') or '/'}, {', '.join(DEFAULT_TOPICS)}"
             self.get_logger().info(f"recording {what} to {opts.output}")
@@ -236,6 +252,8 @@ def make_recorder_node(opts: RecorderOptions):
 
         def close(self) -> None:
             """Write the summary and footer (run_node calls this on Ctrl-C / SIGTERM)."""
+            self.stop_flushing.set()
+            self.flusher.join(timeout=10)
             self.sink.close()
             self.get_logger().info(f"recorded {self.summary()}")
 

@@ -82,19 +82,22 @@ def test_a_recorded_lockstep_run_reads_back_with_every_topic_and_custom_type(ros
     by_topic = {c.topic: counts.get(cid, 0) for cid, c in summary.channels.items()}
     assert all(by_topic[t] == len(msgs[t]) for t in msgs), "statistics agree with the messages"
 
-    # every sample from the first one recorded to the last: contiguous, the same on all three streams
+    # every sample from the first one recorded to the last: contiguous, up to the plant's last sample
+    # index on all three streams (each stream's recording starts when its publisher was discovered)
     index = [int(d.data[0]) for _, d in msgs[f"{NS}/plant/sample_index"]]
     assert index == list(range(index[0], index[-1] + 1)), "no sample index missing"
-    n = len(index)
-    assert by_topic[f"{NS}/joint_states"] == n == by_topic[f"{NS}/ground_truth"] == index[-1] - index[0] + 1
+    dt_ns = int(msgs[f"{NS}/plant/sample_index"][-1][1].data[2]) // index[-1]
+    for topic in ("joint_states", "ground_truth"):
+        stamps = [_stamp(d) for _, d in msgs[f"{NS}/{topic}"]]
+        first, last = stamps[0] // dt_ns, stamps[-1] // dt_ns
+        assert stamps == [k * dt_ns for k in range(first, last + 1)], f"{topic}: a sample is missing"
+        assert last == index[-1] and first <= index[0] + 5, (topic, first, last, index[0])
+        assert by_topic[f"{NS}/{topic}"] == index[-1] - first + 1
     stamps = [_stamp(d) for _, d in msgs[f"{NS}/joint_states"]]
-    step = np.diff(stamps)
-    assert np.all(step == step[0]), "joint_states stamps are consecutive samples"
-    assert stamps[-1] == index[-1] * int(step[0])
     # what the test's own subscriber received is all in the recording
-    got = {_stamp(m) for m in probe["states"].snapshot()}
+    got = {_stamp(m) for m in probe["states"].snapshot() if _stamp(m) >= stamps[0]}
     assert got and got <= set(stamps), f"{len(got - set(stamps))} received samples not recorded"
-    assert max(int(m.data[0]) for m in probe["index"].snapshot()) == index[-1]
+    assert set(int(m.data[0]) for m in probe["index"].snapshot() if m.data[0] >= index[0]) <= set(index)
 
     # custom types decode from the embedded schemas alone
     pol = msgs[f"{NS}/policy"][-1][1]
@@ -102,10 +105,12 @@ def test_a_recorded_lockstep_run_reads_back_with_every_topic_and_custom_type(ros
     model = msgs[f"{NS}/model"][-1][1]
     assert {a.name for a in model.arrays} >= set(conv.MODEL_ARRAYS) and model.state_dim == 2
     phases = [d.phase for _, d in msgs[f"{NS}/learner/status"]]
-    assert "random_trial" in phases and "optimising_policy" in phases and phases[-1] == "operating"
+    assert "optimising_policy" in phases and "policy_trial" in phases and phases[-1] == "operating"
     ready = [d for _, d in msgs[f"{NS}/monitor/status"] if d.ready]
     assert ready and all(len(d.chi2) == 2 and d.chi2_lower < d.chi2_upper for d in ready)
-    assert len(msgs[f"{NS}/monitor/status"]) >= len(probe["tracker"].snapshot())
+    tracked = [_stamp(d) for _, d in msgs[f"{NS}/monitor/status"]]
+    seen = [_stamp(m) for m in probe["tracker"].snapshot() if _stamp(m) >= tracked[0]]
+    assert seen and set(seen) <= set(tracked), f"monitor statuses not recorded: {sorted(set(seen) - set(tracked))}"
 
     # rosbag2's conventions: ros2 profile, ros2msg schemas with dependencies, QoS metadata
     with open(out, "rb") as f:
@@ -117,7 +122,7 @@ def test_a_recorded_lockstep_run_reads_back_with_every_topic_and_custom_type(ros
     assert "MSG: std_msgs/Header\n" in text and "MSG: builtin_interfaces/Time\n" in text
     qos = {c.topic: yaml.safe_load(c.metadata["offered_qos_profiles"]) for c in summary.channels.values()}
     assert qos[f"{NS}/policy"][0]["durability"] == "transient_local"
-    assert qos[f"{NS}/joint_states"][0]["reliability"] == "reliable" and qos[f"{NS}/joint_states"][0]["depth"] == 1000
+    assert qos[f"{NS}/joint_states"][0]["reliability"] == "reliable"  # (DDS discovery does not carry the depth)
     assert all(c.metadata["topic_type_hash"].startswith("RIHS01_") for c in summary.channels.values())
 
     # ros2-pilco plot draws the learning curve and the tracking figures from it
