@@ -11,7 +11,8 @@ import os
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
-from launch.substitutions import EnvironmentVariable, LaunchConfiguration
+from launch.conditions import IfCondition
+from launch.substitutions import EnvironmentVariable, LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
 
 NODES = ("plant", "controller", "monitor", "learner")
@@ -27,6 +28,9 @@ def generate_launch_description():
         DeclareLaunchArgument("respawn", default_value="false", description="restart a node that dies"),
         DeclareLaunchArgument("blas_threads", default_value="1",
                               description="BLAS/OpenMP threads per node unless the environment sets them"),
+        DeclareLaunchArgument("record", default_value="", description="also record to this MCAP file (as --record)"),
+        DeclareLaunchArgument("dashboard", default_value="false", description="also serve the live dashboard"),
+        DeclareLaunchArgument("dashboard_port", default_value="8080", description="TCP port of the dashboard"),
     ]
     # One BLAS thread per node unless the user's environment says otherwise: four node
     # processes with a thread per core each oversubscribe a small machine.
@@ -45,4 +49,16 @@ def generate_launch_description():
         )
         for name in NODES
     ]
-    return LaunchDescription(args + nodes)
+    # as `ros2-pilco launch --record FILE --dashboard PORT` (ros2_pilco/telemetry/cli.py: launch_specs)
+    ns = ["/", LaunchConfiguration("namespace")]
+    record = LaunchConfiguration("record")
+    telemetry = [
+        Node(package="ros2_pilco", executable="recorder", name="recorder", namespace=LaunchConfiguration("namespace"),
+             arguments=["-o", record, "--namespace", ns, "--scenario", LaunchConfiguration("scenario")],
+             condition=IfCondition(PythonExpression(["'", record, "' != ''"])), output="screen"),
+        Node(package="ros2_pilco", executable="dashboard", name="dashboard", namespace=LaunchConfiguration("namespace"),
+             arguments=["--port", LaunchConfiguration("dashboard_port"), "--namespace", ns,
+                        "--scenario", LaunchConfiguration("scenario")],
+             condition=IfCondition(LaunchConfiguration("dashboard")), output="screen"),
+    ]
+    return LaunchDescription(args + telemetry + nodes)

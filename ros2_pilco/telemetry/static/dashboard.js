@@ -195,8 +195,11 @@ function axes(xlabel, ylabel) {
 }
 function makeCostPlot() {
   const bars = uPlot.paths && uPlot.paths.bars ? uPlot.paths.bars({ size: [0.6, 40] }) : undefined;
-  return new uPlot({ width: width("costs-plot"), height: 220, scales: { x: { time: false } },
-    axes: axes("trial", "total cost"), legend: { live: false },
+  const ax = axes("trial", "total cost");
+  ax[0].incrs = [1, 2, 5, 10, 20, 50]; ax[0].values = (u, vals) => vals.map((v) => v.toFixed(0));
+  return new uPlot({ width: width("costs-plot"), height: 220, legend: { live: false }, axes: ax,
+    scales: { x: { time: false, range: (u, lo, hi) => [0.5, Math.max(1, hi || 1) + 0.5] },
+              y: { range: (u, lo, hi) => [0, (hi > 0 ? hi : 1) * 1.1] } },
     series: [{}, { label: "measured", stroke: "#2f6fde", fill: "rgba(47,111,222,.35)", paths: bars, points: { show: !bars } },
              { label: "predicted", stroke: "#1d2330", dash: [4, 4], points: { show: true, size: 6 } }] }, [[], [], []],
     $("costs-plot"));
