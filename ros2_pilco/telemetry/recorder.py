@@ -222,33 +222,39 @@ def make_recorder_node(opts: RecorderOptions):
                 return
             st = TopicStats(type_name, cid)
             self.stats[topic] = st
-            single = len(infos) == 1
             clock = self.get_clock()
             sink = self.sink
+            sub: list[Any] = []
 
             def on_message(data: bytes, info: dict[str, Any]) -> None:
                 now = clock.now().nanoseconds
                 seq = int(info.get("publication_sequence_number", 0) or 0)
                 if seq >= 2**63:  # rmw: sequence numbers unsupported
                     seq = 0
-                if single and seq and st.last_seq is not None and seq > st.last_seq + 1:
-                    st.gaps += seq - st.last_seq - 1
-                st.last_seq = seq or st.last_seq
+                # sequence numbers count per publisher: gaps mean loss only while there is one
+                if sub and sub[0].get_publisher_count() == 1:
+                    if seq and st.last_seq is not None and seq > st.last_seq + 1:
+                        st.gaps += seq - st.last_seq - 1
+                    st.last_seq = seq or st.last_seq
+                else:
+                    st.last_seq = None
                 sink.write(st.channel_id, data, now, int(info.get("source_timestamp", now) or now), seq)
                 st.count += 1
                 st.bytes += len(data)
 
-            self.subs.append(self.create_subscription(cls, topic, on_message, qos, raw=True))
+            sub.append(self.create_subscription(cls, topic, on_message, qos, raw=True))
+            self.subs.append(sub[0])
             self.get_logger().info(f"recording {topic} [{type_name}] ({'reliable' if reliable else 'best effort'}"
                                    f"{', transient local' if latched else ''})")
 
         def summary(self) -> str:
             total = sum(s.count for s in self.stats.values())
-            gaps = sum(s.gaps for s in self.stats.values())
+            gaps = {t: s.gaps for t, s in self.stats.items() if s.gaps}
             secs = time.monotonic() - self.started
+            lost = ", ".join(f"{t}: {n}" for t, n in gaps.items()) or "none"
             return (f"{total} messages on {len(self.stats)} topics in {secs:.1f} s "
                     f"({os.path.getsize(self.opts.output) / 1e6:.2f} MB) -> {self.opts.output}; "
-                    f"{gaps} lost by publisher sequence numbers")
+                    f"missing by the publishers' sequence numbers: {lost}")
 
         def close(self) -> None:
             """Write the summary and footer (run_node calls this on Ctrl-C / SIGTERM)."""
