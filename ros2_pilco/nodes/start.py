@@ -16,12 +16,16 @@ does not exist), so the handler ends the process at once.
 
 from __future__ import annotations
 
-import importlib
 import os
 import signal
-import sys
-from types import ModuleType
-from typing import Sequence
+
+# first of all: an interrupt from here on ends the process with code 0 (see above)
+signal.signal(signal.SIGINT, lambda signum, frame: os._exit(0))
+
+import importlib  # noqa: E402
+import sys  # noqa: E402
+from types import ModuleType  # noqa: E402
+from typing import Sequence  # noqa: E402
 
 NODES = ("plant", "controller", "monitor", "learner")
 
