@@ -35,8 +35,8 @@ def _cartpole_data(n: int, rng: np.random.Generator, controller: str = "rbf", ba
     The session's policy is a fresh ``controller`` with ``basis`` basis functions (the issue's
     reference set-up is RBF-10; the cart-pole scenario's default is GP-100).
     """
-    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
     from ros2_pilco.core.learning.session import PilcoSession
+    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
 
     scn = load_scenario("cartpole").with_overrides({"controller.type": controller, "controller.num_basis": basis})
     session = PilcoSession(scn, rng=rng)
@@ -47,13 +47,13 @@ def _cartpole_data(n: int, rng: np.random.Generator, controller: str = "rbf", ba
 def bench_rollout(n: int, repeat: int, controller: str = "rbf", basis: int = 10) -> None:
     import jax.numpy as jnp
 
-    from ros2_pilco.core.policy import controllers
     from ros2_pilco.core.gp.model import GPHyper, posterior
+    from ros2_pilco.core.policy import controllers
     from ros2_pilco.core.policy.search import value_and_grad_fn
 
     rng = np.random.default_rng(0)
     scn, session, X, Y = _cartpole_data(n, rng, controller, basis)
-    e, d = Y.shape[1], X.shape[1]
+    e = Y.shape[1]
     hyp = GPHyper(np.log(np.std(X, 0))[None].repeat(e, 0), np.log(np.std(Y, 0)), np.log(np.std(Y, 0) / 10))
     post = posterior(X, Y, hyp)
     pol = session.policy.params

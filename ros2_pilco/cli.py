@@ -259,7 +259,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--namespace", default="/pilco", help="namespace of the whole graph")
     sp.add_argument("--respawn", action="store_true", help="restart a node that dies instead of stopping")
     sp.add_argument("--data-dir", default=None, help="learner data directory (journal, trials, model, policy)")
-    sp.add_argument("--schedule", default=None, help="plant noise schedule, e.g. '0.01,60:0.04' (sigma 0.04 from t=60 s)")
+    sp.add_argument("--schedule", default=None,
+                    help="plant noise schedule, e.g. '0.01,60:0.04' (sigma 0.04 from t=60 s)")
     sp.add_argument("--lockstep", action="store_true", help="plant steps as soon as each command arrives")
     sp.add_argument("--lockstep-rate", type=float, default=50.0,
                     help="with --lockstep: at most this many plant steps per wall second (0: unlimited)")

@@ -32,8 +32,16 @@ from ros2_pilco.core.learning.session import initial_policy
 from ros2_pilco.core.sim.noise import NoiseSchedule
 from ros2_pilco.core.sim.system import SimulatedSystem
 from ros2_pilco.core.storage.dataset import Dataset
-from ros2_pilco.experiments.common import QUICK_LEARNING, Learned, Progress, ResultCache
-from ros2_pilco.experiments.common import evaluate_policy, summary_header, write_csv, write_json
+from ros2_pilco.experiments.common import (
+    QUICK_LEARNING,
+    Learned,
+    Progress,
+    ResultCache,
+    evaluate_policy,
+    summary_header,
+    write_csv,
+    write_json,
+)
 from ros2_pilco.experiments.noise_study import BASE_SIGMA, EVAL_SEED, learned_controllers, learning_scenario
 
 NAME = "apilco-vs-pilco"

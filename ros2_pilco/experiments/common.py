@@ -28,19 +28,19 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from ros2_pilco.core.prediction.cost import point_cost
-from ros2_pilco.core.storage.dataset import Dataset
+from ros2_pilco.core.config.scenario import Scenario
 from ros2_pilco.core.gp.model import GPHyper, GPPosterior
-from ros2_pilco.core.sim.noise import NoiseSchedule
 from ros2_pilco.core.learning import offline
 from ros2_pilco.core.learning.offline import save_policy_and_model
-from ros2_pilco.core.sim.system import SimulatedSystem
-from ros2_pilco.core.storage.provenance import versions
-from ros2_pilco.core.storage.persistence import load_artifact, load_dataset, save_dataset
 from ros2_pilco.core.learning.session import PilcoSession, cost_spec, policy_input_variance, rollout_spec
 from ros2_pilco.core.policy.deployable import Policy
-from ros2_pilco.core.config.scenario import Scenario
+from ros2_pilco.core.prediction.cost import point_cost
 from ros2_pilco.core.prediction.trig import wrap_to_pi
+from ros2_pilco.core.sim.noise import NoiseSchedule
+from ros2_pilco.core.sim.system import SimulatedSystem
+from ros2_pilco.core.storage.dataset import Dataset
+from ros2_pilco.core.storage.persistence import load_artifact, load_dataset, save_dataset
+from ros2_pilco.core.storage.provenance import versions
 
 log = logging.getLogger(__name__)
 

@@ -17,10 +17,19 @@ from typing import Any, Sequence
 import numpy as np
 
 from ros2_pilco.core.backend import enable_jax_x64
-from ros2_pilco.core.sim.plants import make_plant
 from ros2_pilco.core.config.scenario import load_scenario
-from ros2_pilco.experiments.common import QUICK_LEARNING, Progress, ResultCache, digest
-from ros2_pilco.experiments.common import learn, scenario_with, summary_header, write_csv, write_json
+from ros2_pilco.core.sim.plants import make_plant
+from ros2_pilco.experiments.common import (
+    QUICK_LEARNING,
+    Progress,
+    ResultCache,
+    digest,
+    learn,
+    scenario_with,
+    summary_header,
+    write_csv,
+    write_json,
+)
 from ros2_pilco.experiments.cost_bound import open_loop_optimum
 
 NAME = "controller-choice"

@@ -17,10 +17,9 @@ import numpy as np
 from scipy.linalg import expm
 from scipy.optimize import minimize
 
-from ros2_pilco.core.prediction.cost import point_cost
+from ros2_pilco.core.config.scenario import Scenario
 from ros2_pilco.core.learning.session import cost_spec
 from ros2_pilco.core.sim.plants import Plant, make_plant
-from ros2_pilco.core.config.scenario import Scenario
 
 
 def linear_dynamics(plant: Plant, d: int, f: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray] | None:

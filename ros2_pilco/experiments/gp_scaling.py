@@ -22,9 +22,9 @@ MODES = ("one_at_a_time", "batched", "multiprocess")
 
 
 def _data(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
-    from ros2_pilco.core.learning.session import PilcoSession
     from ros2_pilco.core.config.scenario import load_scenario
+    from ros2_pilco.core.learning.session import PilcoSession
+    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
 
     scn = load_scenario("cartpole")
     rng = np.random.default_rng(seed)

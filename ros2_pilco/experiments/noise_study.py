@@ -28,9 +28,19 @@ import numpy as np
 
 from ros2_pilco.core.backend import enable_jax_x64
 from ros2_pilco.core.config.scenario import Scenario, load_scenario
-from ros2_pilco.experiments.common import QUICK_LEARNING, Learned, Progress, ResultCache, cached_learning, digest
-from ros2_pilco.experiments.common import evaluate_policy, scenario_with, summary_header
-from ros2_pilco.experiments.common import trend, write_csv, write_json
+from ros2_pilco.experiments.common import (
+    QUICK_LEARNING,
+    Learned,
+    Progress,
+    ResultCache,
+    cached_learning,
+    evaluate_policy,
+    scenario_with,
+    summary_header,
+    trend,
+    write_csv,
+    write_json,
+)
 
 SIGMA_PI = (0.01, 0.04, 0.06)  # σ_ε,π of the three learned controllers (Fig. 6-2b)
 QUICK_SIGMA_PI = (0.01, 0.04)

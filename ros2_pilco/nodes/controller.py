@@ -21,13 +21,13 @@ from collections import deque
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
+from ros2_pilco_msgs.msg import Policy as PolicyMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare, declare_scenario
 from ros2_pilco.nodes.runtime import run_node
-from ros2_pilco_msgs.msg import Policy as PolicyMsg
 
 MODES = ("zero", "random", "policy")
 

@@ -32,17 +32,17 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt64MultiArray
-
-from ros2_pilco.core.prediction.features import StateLayout
-from ros2_pilco.core.gp.model import GPPosterior, check_posterior, posterior_from_arrays
-from ros2_pilco.core.storage.persistence import FORMAT_VERSION
-from ros2_pilco.core.sim.plants import PLANTS
-from ros2_pilco.core.policy.deployable import Policy
 from ros2_pilco_msgs.action import Relearn
 from ros2_pilco_msgs.msg import GPModel, LearnerStatus, NamedArray
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt64MultiArray
+
+from ros2_pilco.core.gp.model import GPPosterior, check_posterior, posterior_from_arrays
+from ros2_pilco.core.policy.deployable import Policy
+from ros2_pilco.core.prediction.features import StateLayout
+from ros2_pilco.core.sim.plants import PLANTS
+from ros2_pilco.core.storage.persistence import FORMAT_VERSION
 
 # ------------------------------------------------------------------------------ QoS
 #: Measured-state and command streams: reliable (lockstep must not lose a command), depth 10.
@@ -311,7 +311,8 @@ def _check_header(msg: PolicyMsg | GPModel, what: str, state_dim: int, action_di
         raise ConversionError(f"{what} is for D={msg.state_dim}, F={msg.action_dim}; "
                               f"the plant has D={state_dim}, F={action_dim}")
     if angle_idx is not None and list(msg.angle_indices) != list(angle_idx):
-        raise ConversionError(f"{what} angle indices {list(msg.angle_indices)} differ from the plant's {list(angle_idx)}")
+        raise ConversionError(f"{what} angle indices {list(msg.angle_indices)} differ from the plant's "
+                              f"{list(angle_idx)}")
     if not (math.isfinite(msg.sigma_pi) and msg.sigma_pi >= 0):
         raise ConversionError(f"{what} sigma_pi must be finite and >= 0, got {msg.sigma_pi}")
 

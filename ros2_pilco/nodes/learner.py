@@ -22,7 +22,6 @@ import math
 import os
 import sys
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
@@ -31,24 +30,32 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
+from ros2_pilco_msgs.action import Relearn
+from ros2_pilco_msgs.msg import GPModel, LearnerStatus
+from ros2_pilco_msgs.msg import Policy as PolicyMsg
+from ros2_pilco_msgs.srv import Retrain
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64MultiArray
 
 from ros2_pilco.core.gp.model import GPHyper
 from ros2_pilco.core.learning.progress import MultiHooks, ProgressHooks, SessionProgress
+from ros2_pilco.core.learning.runner import (
+    Cancelled,
+    Outcome,
+    SessionHooks,
+    SessionRequest,
+    SessionRunner,
+    SessionSettings,
+    SessionStart,
+    describe_trial,
+)
 from ros2_pilco.core.learning.session import model_arrays
-from ros2_pilco.core.learning.runner import (Cancelled, Outcome, SessionHooks, SessionRequest, SessionRunner,
-                                             SessionSettings, SessionStart, describe_trial)
 from ros2_pilco.core.storage.learner_store import LearnerStore
 from ros2_pilco.core.storage.persistence import ArtifactError
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.learner_world import RosTrials
 from ros2_pilco.nodes.params import ParameterError, ParamSpec, ParamWatcher, declare, declare_scenario
 from ros2_pilco.nodes.runtime import run_node
-from ros2_pilco_msgs.action import Relearn
-from ros2_pilco_msgs.msg import GPModel, LearnerStatus
-from ros2_pilco_msgs.msg import Policy as PolicyMsg
-from ros2_pilco_msgs.srv import Retrain
 
 
 class Stopped(Exception):
@@ -168,7 +175,8 @@ class LearnerNode(Node):
         """Start a new session in the worker; the reason it cannot (None: started)."""
         with self.wlock:
             if self.worker is not None and self.worker.is_alive():
-                return f"busy: session {self.session} is {self.progress.progress.phase} (trial {self.progress.progress.trial})"
+                p = self.progress.progress
+                return f"busy: session {self.session} is {p.phase} (trial {p.trial})"
             self.session += 1
             self.get_logger().info(f"starting session {self.session} with sigma_pi={request.sigma_pi:g}: "
                                    f"{request.reason}")
@@ -177,7 +185,8 @@ class LearnerNode(Node):
 
     def _on_retrain(self, req: Retrain.Request, resp: Retrain.Response) -> Retrain.Response:
         busy = self._begin(self._request(req))
-        resp.accepted, resp.session, resp.message = busy is None, self.session, busy or f"session {self.session} started"
+        resp.accepted, resp.session = busy is None, self.session
+        resp.message = busy or f"session {self.session} started"
         if busy:
             self.get_logger().info(f"retrain refused ({req.reason!r}): {busy}")
         return resp
@@ -318,7 +327,8 @@ class LearnerNode(Node):
         self.pub_status.publish(conv.learner_status(
             self.progress.progress, self.get_clock().now().to_msg(), data_points=self.data_points,
             model_seconds=self.model_s, policy_seconds=self.policy_s, sigma_pi=self.sigma_pi, solved=self.solved,
-            message=f"recorded={self.samples} rejected={self.rejected}" + (f"; {self.message}" if self.message else "")))
+            message=f"recorded={self.samples} rejected={self.rejected}" + (f"; {self.message}" if self.message else ""),
+        ))
 
     def close(self) -> None:
         """Stop the worker and flush the journal (called by run_node on shutdown)."""
@@ -372,8 +382,10 @@ class _NodeHooks(SessionHooks):
         n._publish_status()
 
     def model(self, number: int, tag: str, arrays: dict, meta: dict, info: dict) -> None:
-        self.store.save_model(number, tag, arrays, meta, int(info.get("after_trials", 0)), float(info.get("seconds", 0)))
-        self.node.pub_model.publish(conv.model_msg(arrays, meta, session=number, trial=self.node.progress.progress.trial))
+        self.store.save_model(number, tag, arrays, meta, int(info.get("after_trials", 0)),
+                              float(info.get("seconds", 0)))
+        trial = self.node.progress.progress.trial
+        self.node.pub_model.publish(conv.model_msg(arrays, meta, session=number, trial=trial))
 
     def policy(self, number: int, tag: str, policy: Any, info: dict) -> None:
         self.store.save_policy(number, tag, policy, int(info.get("after_trials", 0)),

@@ -25,6 +25,8 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.action import ActionClient
 from rclpy.node import Node
+from ros2_pilco_msgs.action import Relearn
+from ros2_pilco_msgs.msg import GPModel, LearnerStatus, TrackerStatus
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -33,8 +35,6 @@ from ros2_pilco.core.apilco.tracker import TrackerConfig, VarianceTracker
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare, declare_scenario
 from ros2_pilco.nodes.runtime import run_node
-from ros2_pilco_msgs.msg import GPModel, LearnerStatus, TrackerStatus
-from ros2_pilco_msgs.action import Relearn
 
 _TRACKER_PARAMS = {"window", "confidence", "weights", "excluded_states", "decision", "k", "consecutive", "sigma_pi"}
 

@@ -202,7 +202,8 @@ class ParamWatcher:
         for p in mine:
             self.values[p.name] = _plain(p.value)
             changed.add(p.name)
-        self._node.get_logger().info("parameters changed: " + ", ".join(f"{n}={self.values[n]!r}" for n in sorted(changed)))
+        self._node.get_logger().info("parameters changed: "
+                                     + ", ".join(f"{n}={self.values[n]!r}" for n in sorted(changed)))
         if self._apply is not None:
             try:
                 self._apply(dict(self.values), changed)

@@ -16,9 +16,9 @@ from action_msgs.srv import CancelGoal
 from rclpy.action import ActionClient
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from ros2_pilco_msgs.action import Relearn
 
 from ros2_pilco.terminal import ProgressDisplay
-from ros2_pilco_msgs.action import Relearn
 
 
 def _progress(fb: Relearn.Feedback) -> SimpleNamespace:

@@ -165,9 +165,8 @@ def progress(status: dict[str, Any]) -> dict[str, Any]:
 def make_dashboard_node(state: DashboardState):
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import JointState
-
     from ros2_pilco_msgs.msg import LearnerStatus, TrackerStatus
+    from sensor_msgs.msg import JointState
 
     # reliable like the publishers (conversions.SENSOR_QOS / STATUS_QOS), deeper: a burst while the
     # page is drawn is queued here, not lost; a reliable keep-last reader never holds a writer back

@@ -70,4 +70,4 @@ def plot_recording(path: Path, out: Path, namespace: str | None = None) -> Itera
     for p in plots.adaptation(summary, out, time_label="time since the recording started [s]",
                               cost_label="trial cost (learner)"):
         yield f"{p}"
-    yield f"events: " + (", ".join(f"{e['event']} at {e['t']:.1f} s" for e in events) or "none")
+    yield "events: " + (", ".join(f"{e['event']} at {e['t']:.1f} s" for e in events) or "none")

@@ -9,8 +9,8 @@ import sys
 import numpy as np
 import pytest
 
-from ros2_pilco.core.policy import controllers as C
 from ros2_pilco.core.backend import enable_jax_x64
+from ros2_pilco.core.policy import controllers as C
 
 N_MC = 200_000
 Z_TOL = 4.5  # tolerance in sampling standard errors

@@ -14,8 +14,8 @@ def test_cubic_fit_recovers_alpha_and_tau():
 
 
 def test_keep_data_hands_relearning_a_copy_of_the_cached_session_data_or_says_why_it_cannot():
-    from ros2_pilco.core.storage.dataset import Dataset
     from ros2_pilco.core.config.scenario import load_scenario
+    from ros2_pilco.core.storage.dataset import Dataset
     from ros2_pilco.experiments.apilco_vs_pilco import kept_data
     from ros2_pilco.experiments.common import Learned
 

@@ -303,9 +303,9 @@ def test_analytic_objective_is_nan_where_the_cholesky_fails():
 
 
 def test_training_modes_agree_on_cartpole_data():
-    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
-    from ros2_pilco.core.learning.session import PilcoSession
     from ros2_pilco.core.config.scenario import load_scenario
+    from ros2_pilco.core.learning.session import PilcoSession
+    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
 
     scn = load_scenario("cartpole")
     rng = np.random.default_rng(14)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from ros2_pilco.cli import main as cli_main
-from ros2_pilco.core.storage.persistence import load_artifact, load_dataset
 from ros2_pilco.core.policy.deployable import Policy
+from ros2_pilco.core.storage.persistence import load_artifact, load_dataset
 
 
 @pytest.mark.slow
@@ -124,9 +124,9 @@ def test_a_policy_search_predicting_near_maximal_cost_restarts_from_fresh_contro
     import logging
     import re
 
-    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
-    from ros2_pilco.core.learning.session import PilcoSession
     from ros2_pilco.core.config.scenario import load_scenario
+    from ros2_pilco.core.learning.session import PilcoSession
+    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
 
     scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
                                                         "learning.gp_restarts": 0})
@@ -209,8 +209,8 @@ def test_a_stalled_session_also_searches_from_a_fresh_controller_and_keeps_the_b
     import logging
     import re
 
-    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
     from ros2_pilco.core.config.scenario import load_scenario
+    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
 
     scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
                                                         "learning.gp_restarts": 0, "learning.stall_explore_above": 1.0})
@@ -235,8 +235,8 @@ def test_a_stalled_session_also_searches_from_a_fresh_controller_and_keeps_the_b
 
 
 def test_with_sigma_pi_changes_the_gp_controllers_noise_but_not_what_it_does():
-    from ros2_pilco.core.learning.session import initial_policy, with_sigma_pi
     from ros2_pilco.core.config.scenario import load_scenario
+    from ros2_pilco.core.learning.session import initial_policy, with_sigma_pi
 
     scn = load_scenario("cartpole")
     old = initial_policy(scn, np.random.default_rng(3))
@@ -250,8 +250,8 @@ def test_with_sigma_pi_changes_the_gp_controllers_noise_but_not_what_it_does():
 def test_a_stall_above_the_explore_fraction_runs_the_fresh_controllers_result(caplog):
     """learning.stall_explore_above (0.5 of H): a session stuck at a high cost explores with the
     fresh controller's search result even when the continued controller predicts less."""
-    from ros2_pilco.core.sim.system import SimulatedSystem
     from ros2_pilco.core.config.scenario import load_scenario
+    from ros2_pilco.core.sim.system import SimulatedSystem
 
     scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
                                                         "learning.gp_restarts": 0})
@@ -318,8 +318,8 @@ def test_a_stall_screens_several_fresh_controllers_and_runs_the_rest_from_the_lo
 def test_the_screened_fresh_searches_share_one_wall_time_budget(monkeypatch):
     """With learning.policy_search_seconds > 0 the screens and the continuation of a stall's
     screened search get what the earlier ones left of one budget, not a budget each."""
-    from ros2_pilco.core.policy import search as policy_search
     from ros2_pilco.core.config.scenario import load_scenario
+    from ros2_pilco.core.policy import search as policy_search
 
     scn = load_scenario("second_order").with_overrides({
         "learning.policy_iters": 4, "learning.gp_train_iters": 20, "learning.gp_restarts": 0,
@@ -363,9 +363,9 @@ def test_the_first_relearning_search_also_runs_from_fresh_controllers_and_keeps_
     import logging
     import re
 
-    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
-    from ros2_pilco.core.learning.session import PilcoSession
     from ros2_pilco.core.config.scenario import load_scenario
+    from ros2_pilco.core.learning.session import PilcoSession
+    from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
 
     scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
                                                         "learning.gp_restarts": 0, "apilco.relearn_fresh_starts": 2})

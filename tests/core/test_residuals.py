@@ -6,8 +6,6 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from ros2_pilco.core.prediction.features import StateLayout
-from ros2_pilco.core.gp.model import GPHyper, GPPosterior, posterior, predict, se_kernel
 from ros2_pilco.core.apilco.residuals import (
     feature_jacobian,
     increment_jacobian,
@@ -15,6 +13,8 @@ from ros2_pilco.core.apilco.residuals import (
     normalised,
     one_step,
 )
+from ros2_pilco.core.gp.model import GPHyper, GPPosterior, posterior, predict, se_kernel
+from ros2_pilco.core.prediction.features import StateLayout
 
 DT = 0.1
 

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from ros2_pilco.cli import main as cli_main
+from ros2_pilco.core.config.scenario import load_scenario
 from ros2_pilco.core.learning.offline import TRIAL_JOURNAL, changed_settings, run_learning
 from ros2_pilco.core.storage.persistence import DirectoryLock, Journal, load_dataset, save_dataset
-from ros2_pilco.core.config.scenario import load_scenario
 
 # a cheap second-order run: 40-step trials, short GP and policy optimisation
 FAST = ["learning.policy_iters=5", "learning.gp_train_iters=20", "learning.gp_restarts=0"]
@@ -132,8 +132,9 @@ def test_a_second_writer_on_the_same_directory_fails_at_once_and_a_dead_one_free
         assert f"in use by another writer (pid {os.getpid()})" in err
     assert not (out / TRIAL_JOURNAL).exists()  # the refused run wrote nothing
     # a writer killed with SIGKILL leaves no stale lock
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from ros2_pilco.core.storage.persistence import "
-                               "DirectoryLock; l = DirectoryLock(sys.argv[1]); print('locked', flush=True); "
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; "
+                               "from ros2_pilco.core.storage.persistence import DirectoryLock; "
+                               "l = DirectoryLock(sys.argv[1]); print('locked', flush=True); "
                                "time.sleep(60)", str(out)], stdout=subprocess.PIPE, text=True)
     assert holder.stdout.readline().strip() == "locked"
     with pytest.raises(ValueError, match=f"pid {holder.pid}"):

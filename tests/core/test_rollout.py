@@ -13,15 +13,14 @@ enable_jax_x64()
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from ros2_pilco.core.policy import controllers  # noqa: E402
-from ros2_pilco.core.gp.model import GPHyper, posterior, predict  # noqa: E402
-from ros2_pilco.core.policy import search as policy_search  # noqa: E402
-from ros2_pilco.core.learning.session import PilcoSession, policy_input_variance  # noqa: E402
-from ros2_pilco.core.policy.search import optimise_policy  # noqa: E402
-from ros2_pilco.core.prediction.rollout import (  # noqa: E402
-    expected_return, observation_variance, propagate, rollout, state_action)
-from ros2_pilco.core.prediction.trig import augment_point  # noqa: E402
 from ros2_pilco.core.config.scenario import load_scenario  # noqa: E402
+from ros2_pilco.core.gp.model import GPHyper, posterior, predict  # noqa: E402
+from ros2_pilco.core.learning.session import PilcoSession, policy_input_variance  # noqa: E402
+from ros2_pilco.core.policy import controllers  # noqa: E402
+from ros2_pilco.core.policy import search as policy_search  # noqa: E402
+from ros2_pilco.core.policy.search import optimise_policy  # noqa: E402
+from ros2_pilco.core.prediction.rollout import expected_return, observation_variance, propagate, rollout, state_action  # noqa: E402
+from ros2_pilco.core.prediction.trig import augment_point  # noqa: E402
 
 
 def _cartpole_model(rng, n=60, noise=1e-3):

@@ -142,9 +142,9 @@ def test_report_rejects_a_missing_directory(tmp_path, capsys):
 
 
 def test_evaluate_policy_matches_adaptive_evaluate():
+    from ros2_pilco.core.config.scenario import load_scenario
     from ros2_pilco.core.learning.adaptive import evaluate
     from ros2_pilco.core.learning.session import PilcoSession
-    from ros2_pilco.core.config.scenario import load_scenario
 
     scn = load_scenario("second_order").with_overrides({"controller.type": "gp"})
     session = PilcoSession(scn, rng=np.random.default_rng(3))
@@ -219,11 +219,11 @@ def test_relearn_sigmas_must_lie_on_the_grid_and_belong_to_apilco_vs_pilco(tmp_p
 
 
 def test_open_loop_optimum_is_attained_on_the_simulated_plant_and_needs_a_linear_plant():
-    from ros2_pilco.core.sim.noise import make_noise
-    from ros2_pilco.core.learning.session import cost_spec
-    from ros2_pilco.core.sim.plants import make_plant, rollout_trial
     from ros2_pilco.core.config.scenario import load_scenario
+    from ros2_pilco.core.learning.session import cost_spec
     from ros2_pilco.core.prediction.cost import point_cost
+    from ros2_pilco.core.sim.noise import make_noise
+    from ros2_pilco.core.sim.plants import make_plant, rollout_trial
     from ros2_pilco.experiments.cost_bound import open_loop_optimum
 
     scn = load_scenario("second_order")

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from ros2_pilco.core.backend import enable_jax_x64
+from ros2_pilco.core.prediction.trig import augment, augment_point, trig_moments
 from tests.core.mc import assert_cross_cov as _assert_cross_cov
 from tests.core.mc import assert_mean as _assert_mean
-from ros2_pilco.core.prediction.trig import augment, augment_point, trig_moments
 
 N_MC = 200_000
 Z = 5.0  # tolerance in standard errors (seeded, so deterministic)

@@ -117,7 +117,8 @@ class NodeProcess:
             except subprocess.TimeoutExpired:
                 self.dump_stacks()
                 self.kill()
-                raise AssertionError(f"{self.name} did not exit within {timeout} s of signal {sig}:\n{self.output()[-8000:]}")
+                raise AssertionError(f"{self.name} did not exit within {timeout} s of signal {sig}:\n"
+                                     f"{self.output()[-8000:]}")
         self._log.close()
         return self.proc.returncode
 
@@ -148,7 +149,8 @@ class RosSandbox:
     _thread: threading.Thread | None = None
 
     # ---- child processes -------------------------------------------------------------
-    def start(self, name: str, *args: str, python_module: str | None = None, extra_env: dict | None = None) -> NodeProcess:
+    def start(self, name: str, *args: str, python_module: str | None = None,
+              extra_env: dict | None = None) -> NodeProcess:
         """Start ``python -m <module> args`` or a console script ``args[0]`` from the venv."""
         if python_module is not None:
             cmd = [sys.executable, "-m", python_module, *args]

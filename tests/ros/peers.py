@@ -12,11 +12,11 @@ import sys
 import threading
 
 from rclpy.node import Node
+from ros2_pilco_msgs.msg import LearnerStatus
+from ros2_pilco_msgs.srv import Retrain
 from sensor_msgs.msg import JointState
 
 from ros2_pilco.nodes.runtime import run_node
-from ros2_pilco_msgs.msg import LearnerStatus
-from ros2_pilco_msgs.srv import Retrain
 
 
 class Talker(Node):

@@ -6,13 +6,13 @@ import math
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from std_msgs.msg import Float64MultiArray
-from sensor_msgs.msg import JointState
-
-from ros2_pilco.core.learning.session import initial_policy
-from ros2_pilco.core.config.scenario import load_scenario
-from ros2_pilco.nodes import conversions as conv
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from ros2_pilco.core.config.scenario import load_scenario
+from ros2_pilco.core.learning.session import initial_policy
+from ros2_pilco.nodes import conversions as conv
 from tests.ros.harness import wait_until
 from tests.ros.node_helpers import NS, diag, joint_state, set_params, start_node
 

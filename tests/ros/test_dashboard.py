@@ -12,8 +12,8 @@ import time
 from pathlib import Path
 
 import pytest
-
 from ros2_pilco_msgs.msg import LearnerStatus
+
 from tests.ros.browser import Browser, find_browser
 from tests.ros.harness import wait_until
 from tests.ros.node_helpers import NS, write_scenario
@@ -61,7 +61,7 @@ def test_the_dashboard_shows_a_running_system_in_a_headless_browser(ros, tmp_pat
         assert js("plots.chi2.series.length") == 1 + 4 + 2  # x, chi2 per state, bounds
         events = js("document.getElementById('events').textContent")
         assert "handover" in events, events
-        n1, t1 = js("S.t.length"), time.monotonic()
+        n1 = js("S.t.length")
         time.sleep(1.0)
         assert js("S.t.length") > n1, "new monitor points keep arriving"
         latency = js("dashboardStats.medianLatency")

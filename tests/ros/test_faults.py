@@ -5,14 +5,13 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
+from ros2_pilco_msgs.msg import LearnerStatus
 from std_msgs.msg import Float64MultiArray
 
-from ros2_pilco.core.storage.persistence import Journal
 from ros2_pilco.core.config.scenario import load_scenario
+from ros2_pilco.core.storage.persistence import Journal
 from ros2_pilco.nodes import conversions as conv
-from ros2_pilco_msgs.msg import LearnerStatus
 from tests.ros.harness import wait_until
 from tests.ros.node_helpers import NS, diag, start_node, write_scenario
 

@@ -35,15 +35,15 @@ import time
 import numpy as np
 import pytest
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from ros2_pilco_msgs.msg import LearnerStatus, Policy, TrackerStatus
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64MultiArray
 from std_srvs.srv import Trigger
 
-from ros2_pilco.core.prediction.cost import point_cost
-from ros2_pilco.core.learning.session import cost_spec
 from ros2_pilco.core.config.scenario import load_scenario
+from ros2_pilco.core.learning.session import cost_spec
+from ros2_pilco.core.prediction.cost import point_cost
 from ros2_pilco.nodes import conversions as conv
-from ros2_pilco_msgs.msg import LearnerStatus, Policy, TrackerStatus
 from tests.ros.harness import wait_until
 from tests.ros.node_helpers import NS, set_params
 
@@ -208,7 +208,8 @@ def test_launched_system_learns_the_swing_up_then_adapts_to_a_noise_step(ros, tm
     assert new.solved == bool(succeeded), new.message
     assert launch.stop() == 0, launch.output()[-3000:]
     report = {"kept_old_policy": kept_old, "learning_costs": list(final.trial_costs),
-              "at_learned_noise": at_learned_noise, "chi2_false_fire_rate": float(fired.mean()), "longest_firing_run": int(runs.max(initial=0)),
+              "at_learned_noise": at_learned_noise, "chi2_false_fire_rate": float(fired.mean()),
+              "longest_firing_run": int(runs.max(initial=0)),
               "old": old, "relearned": relearned, "old_mean": float(np.mean(old)),
               "relearned_mean": float(np.mean(relearned)), "sigma_hat": float(new.sigma_pi),
               "relearning_costs": list(new.trial_costs), "seconds_to_learn": t_learned,

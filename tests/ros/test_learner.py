@@ -7,16 +7,16 @@ import signal
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from sensor_msgs.msg import JointState
-
-from ros2_pilco.core.storage.persistence import Journal, load_artifact
-from ros2_pilco.core.policy.deployable import Policy
-from ros2_pilco.core.config.scenario import load_scenario
-from ros2_pilco.nodes import conversions as conv
-from ros2_pilco.core.storage.learner_store import load_trial
 from ros2_pilco_msgs.msg import GPModel, LearnerStatus
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
 from ros2_pilco_msgs.srv import Retrain
+from sensor_msgs.msg import JointState
+
+from ros2_pilco.core.config.scenario import load_scenario
+from ros2_pilco.core.policy.deployable import Policy
+from ros2_pilco.core.storage.learner_store import load_trial
+from ros2_pilco.core.storage.persistence import Journal, load_artifact
+from ros2_pilco.nodes import conversions as conv
 from tests.ros.harness import wait_until
 from tests.ros.node_helpers import NS, diag, start_node, write_scenario
 

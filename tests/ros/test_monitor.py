@@ -11,17 +11,23 @@ import threading
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-
-from ros2_pilco.core.config.scenario import load_scenario
-from ros2_pilco.core.apilco.tracker import chi2_bounds
-from ros2_pilco.nodes import conversions as conv
 from rclpy.action import ActionServer
-
 from ros2_pilco_msgs.action import Relearn
 from ros2_pilco_msgs.msg import GPModel, LearnerStatus, TrackerStatus
+
+from ros2_pilco.core.apilco.tracker import chi2_bounds
+from ros2_pilco.core.config.scenario import load_scenario
+from ros2_pilco.nodes import conversions as conv
 from tests.ros.harness import wait_until
-from tests.ros.node_helpers import (NS, diag, model_msg_for, second_order_gp, second_order_scenario,
-                                    set_params, start_node)
+from tests.ros.node_helpers import (
+    NS,
+    diag,
+    model_msg_for,
+    second_order_gp,
+    second_order_scenario,
+    set_params,
+    start_node,
+)
 
 N = 30
 SIGMA = 0.01

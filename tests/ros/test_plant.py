@@ -10,8 +10,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt64MultiArray
 from std_srvs.srv import Trigger
 
-from ros2_pilco.core.sim.plants import make_plant, simulate_step
 from ros2_pilco.core.config.scenario import load_scenario
+from ros2_pilco.core.sim.plants import make_plant, simulate_step
 from ros2_pilco.nodes import conversions as conv
 from tests.ros.harness import wait_until
 from tests.ros.node_helpers import NS, eps_pairs, set_params, set_params_atomically, start_node

@@ -9,16 +9,16 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import yaml
 import pytest
+import yaml
 from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap_ros2.decoder import DecoderFactory
+from ros2_pilco_msgs.msg import LearnerStatus, TrackerStatus
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64MultiArray
 
 from ros2_pilco.nodes import conversions as conv
-from ros2_pilco_msgs.msg import LearnerStatus, TrackerStatus
 from tests.ros.harness import wait_until
 from tests.ros.node_helpers import NS, second_order_scenario
 

@@ -7,11 +7,11 @@ import re
 import signal
 
 import numpy as np
+from ros2_pilco_msgs.msg import LearnerStatus
+from ros2_pilco_msgs.msg import Policy as PolicyMsg
 
 from ros2_pilco.core.storage.persistence import Journal
 from ros2_pilco.nodes import conversions as conv
-from ros2_pilco_msgs.msg import LearnerStatus
-from ros2_pilco_msgs.msg import Policy as PolicyMsg
 from tests.ros.harness import wait_until
 from tests.ros.node_helpers import NS, second_order_scenario, start_node
 

@@ -27,8 +27,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ros2_pilco.core.prediction.features import StateLayout
 from ros2_pilco.core.gp.model import GPPosterior, check_posterior, se_kernel
+from ros2_pilco.core.prediction.features import StateLayout
 
 
 def mean_and_input_jacobian(post: GPPosterior, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -67,7 +67,8 @@ def feature_jacobian(layout: StateLayout, x: np.ndarray) -> np.ndarray:
     return jac
 
 
-def increment_jacobian(post: GPPosterior, layout: StateLayout, y: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def increment_jacobian(post: GPPosterior, layout: StateLayout, y: np.ndarray,
+                       u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(mu_Delta [N, E], J = d mu_Delta / d y [N, E, D]) at measured states y [N, D], actions u [N, F]."""
     z = layout.gp_inputs(y, u)
     mean, grad = mean_and_input_jacobian(post, z)

@@ -27,8 +27,7 @@ from typing import Any, Literal
 import numpy as np
 import yaml
 
-from ros2_pilco.core.config.strict import INTERNAL, build, check, convert, frozen_mapping
-from ros2_pilco.core.config.strict import parse_cli, to_plain
+from ros2_pilco.core.config.strict import INTERNAL, build, check, convert, frozen_mapping, parse_cli, to_plain
 from ros2_pilco.core.prediction.trig import wrap_to_pi
 
 # parameter names as in ros2_pilco.core.sim.noise: skew alpha (Eq. 6-5), Student-t degrees of

@@ -41,8 +41,8 @@ import numpy as np
 from scipy.linalg import blas, lapack
 from scipy.optimize import minimize
 
-from ros2_pilco.core.gp.model import GPHyper, check_hyper, se_kernel, validate_data
 from ros2_pilco.core.gp.lbfgs_batched import minimise_batched
+from ros2_pilco.core.gp.model import GPHyper, check_hyper, se_kernel, validate_data
 
 log = logging.getLogger(__name__)
 

@@ -31,8 +31,14 @@ from ros2_pilco.core.apilco.validation import residual_report
 from ros2_pilco.core.config.scenario import Scenario
 from ros2_pilco.core.learning.offline import TrialLog
 from ros2_pilco.core.learning.progress import MultiHooks
-from ros2_pilco.core.learning.runner import (Outcome, SessionHooks, SessionRequest, SessionRunner, SessionSettings,
-                                             SessionStart)
+from ros2_pilco.core.learning.runner import (
+    Outcome,
+    SessionHooks,
+    SessionRequest,
+    SessionRunner,
+    SessionSettings,
+    SessionStart,
+)
 from ros2_pilco.core.learning.session import PilcoSession, initial_policy
 from ros2_pilco.core.policy.deployable import Policy
 from ros2_pilco.core.sim.noise import NoiseSchedule

@@ -20,14 +20,30 @@ import numpy as np
 from ros2_pilco import __version__
 from ros2_pilco.core.config.scenario import Scenario
 from ros2_pilco.core.gp.model import GPHyper, GPPosterior, posterior_from_arrays
-from ros2_pilco.core.learning.runner import (DoneTrial, Outcome, SessionHooks, SessionRequest, SessionRunner,
-                                             SessionSettings, SessionStart, Trial, describe_trial)
 from ros2_pilco.core.learning.progress import MultiHooks
+from ros2_pilco.core.learning.runner import (
+    DoneTrial,
+    Outcome,
+    SessionHooks,
+    SessionRequest,
+    SessionRunner,
+    SessionSettings,
+    SessionStart,
+    Trial,
+    describe_trial,
+)
 from ros2_pilco.core.learning.session import PilcoSession, initial_policy
 from ros2_pilco.core.policy.deployable import Policy
 from ros2_pilco.core.sim.system import SimulatedSystem
-from ros2_pilco.core.storage.persistence import (ArtifactError, DirectoryLock, Journal, load_artifact, load_dataset,
-                                                 save_artifact, save_dataset)
+from ros2_pilco.core.storage.persistence import (
+    ArtifactError,
+    DirectoryLock,
+    Journal,
+    load_artifact,
+    load_dataset,
+    save_artifact,
+    save_dataset,
+)
 from ros2_pilco.core.storage.provenance import versions
 
 log = logging.getLogger(__name__)

@@ -8,8 +8,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from ros2_pilco.core.learning.runner import (Outcome, SessionHooks, SessionRequest, SessionSettings, SessionStart,
-                                             Trial)
+from ros2_pilco.core.learning.runner import Outcome, SessionHooks, SessionRequest, SessionSettings, SessionStart, Trial
 from ros2_pilco.core.policy.search import SearchProgress
 
 NAN = float("nan")

@@ -13,20 +13,20 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
-from typing import Any, Callable, NamedTuple, Sequence
+from typing import Any
 
 import numpy as np
 
-from ros2_pilco.core.policy import controllers
-from ros2_pilco.core.prediction.cost import CostSpec, cartpole_cost, point_cost, quadratic_target_cost
-from ros2_pilco.core.storage.dataset import Dataset
-from ros2_pilco.core.prediction.features import StateLayout
-from ros2_pilco.core.gp.model import GPHyper, GPPosterior
-from ros2_pilco.core.sim.noise import NoiseModel, NoiseSchedule, make_noise
-from ros2_pilco.core.policy.deployable import Policy
-from ros2_pilco.core.prediction.rollout import RolloutSpec
 from ros2_pilco.core.config.scenario import Scenario
+from ros2_pilco.core.gp.model import GPHyper, GPPosterior
+from ros2_pilco.core.policy import controllers
+from ros2_pilco.core.policy.deployable import Policy
+from ros2_pilco.core.prediction.cost import CostSpec, cartpole_cost, point_cost, quadratic_target_cost
+from ros2_pilco.core.prediction.features import StateLayout
+from ros2_pilco.core.prediction.rollout import RolloutSpec
 from ros2_pilco.core.prediction.trig import augment
+from ros2_pilco.core.sim.noise import NoiseModel, NoiseSchedule, make_noise
+from ros2_pilco.core.storage.dataset import Dataset
 
 log = logging.getLogger(__name__)
 
@@ -127,7 +127,8 @@ class PilcoSession:
         self.layout = state_layout(scenario)
         self.spec = rollout_spec(scenario)
         self.cost = self.spec.cost
-        self.dataset = dataset if dataset is not None else Dataset(scenario.state_dim, scenario.control_dim, scenario.dt)
+        self.dataset = dataset if dataset is not None else \
+            Dataset(scenario.state_dim, scenario.control_dim, scenario.dt)
         if policy is None:
             policy = initial_policy(scenario, rng, sigma_pi)
         elif sigma_pi is not None and float(sigma_pi) != policy.sigma_pi:
@@ -208,8 +209,8 @@ class PilcoSession:
         from ros2_pilco.core.backend import enable_jax_x64
 
         enable_jax_x64()
-        from ros2_pilco.core.gp.training import train_gp
         from ros2_pilco.core.gp.sparse import make_posterior
+        from ros2_pilco.core.gp.training import train_gp
 
         start = time.perf_counter()
         X, Y = self.dataset.training_data(self.layout.angle_idx)

@@ -19,8 +19,8 @@ from typing import Callable, NamedTuple
 import numpy as np
 from scipy.optimize import Bounds, minimize
 
-from ros2_pilco.core.policy import controllers
 from ros2_pilco.core.gp.model import GPPosterior
+from ros2_pilco.core.policy import controllers
 from ros2_pilco.core.prediction.rollout import RolloutSpec, expected_return
 
 log = logging.getLogger(__name__)

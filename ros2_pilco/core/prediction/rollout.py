@@ -21,12 +21,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ros2_pilco.core.policy import controllers
 from ros2_pilco.core.backend import xp_of
-from ros2_pilco.core.prediction.cost import CostSpec, expected_cost
-from ros2_pilco.core.prediction.features import StateLayout
 from ros2_pilco.core.gp.model import GPPosterior
 from ros2_pilco.core.gp.moments import gp_moments
+from ros2_pilco.core.policy import controllers
+from ros2_pilco.core.prediction.cost import CostSpec, expected_cost
+from ros2_pilco.core.prediction.features import StateLayout
 from ros2_pilco.core.prediction.saturation import saturation_moments
 from ros2_pilco.core.prediction.trig import augment
 from ros2_pilco.core.types import Array

@@ -24,8 +24,15 @@ from ros2_pilco.core.learning.runner import DoneTrial
 from ros2_pilco.core.policy.deployable import Policy
 from ros2_pilco.core.prediction.features import StateLayout
 from ros2_pilco.core.storage.dataset import Dataset
-from ros2_pilco.core.storage.persistence import (ArtifactError, DirectoryLock, Journal, load_artifact, load_dataset,
-                                                 save_artifact, save_dataset)
+from ros2_pilco.core.storage.persistence import (
+    ArtifactError,
+    DirectoryLock,
+    Journal,
+    load_artifact,
+    load_dataset,
+    save_artifact,
+    save_dataset,
+)
 
 
 @dataclass
