@@ -10,7 +10,7 @@ kept so blocks compose and are all tested the same way.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple, Protocol
+from typing import Any, NamedTuple
 
 Array = Any  # numpy.ndarray or jax.Array; shapes are documented per function
 
@@ -21,9 +21,3 @@ class Moments(NamedTuple):
     mean: Array  # [E]
     cov: Array  # [E, E]
     io: Array  # [D, E]; cov[input, output] = s @ io
-
-
-class GaussianBlock(Protocol):
-    """``(m, s) -> Moments``: the contract shared by model, controllers, saturation, trig."""
-
-    def __call__(self, m: Array, s: Array) -> Moments: ...

@@ -40,15 +40,13 @@ _TRACKER_PARAMS = {"window", "confidence", "weights", "excluded_states", "decisi
 
 
 def tracker_config(v: Values, dim: int) -> TrackerConfig:
-    """TrackerConfig from the node parameters; weights are normalised to sum 1 (Eq. (7-5))."""
-    w = np.asarray(v["weights"], dtype=float)
-    if w.shape != (dim,) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
-        raise ValueError(f"weights must be {dim} numbers >= 0 with a positive sum, got {v['weights']}")
-    excluded = tuple(int(i) for i in v["excluded_states"])
+    """TrackerConfig from the node parameters (validated there, Eqs. 7-4, 7-5) for ``dim`` states."""
+    if len(v["weights"]) != dim:
+        raise ValueError(f"weights must have {dim} entries, got {v['weights']}")
     return TrackerConfig(window=int(v["window"]), confidence=float(v["confidence"]),
-                         weights=tuple(w / w.sum()), excluded_states=excluded, rule=v["decision"],
-                         k=int(v["k"]) if v["decision"] == "k_of_n" else None,
-                         consecutive=int(v["consecutive"]))
+                         weights=tuple(float(w) for w in v["weights"]),
+                         excluded_states=tuple(int(i) for i in v["excluded_states"]), rule=v["decision"],
+                         k=int(v["k"]) if v["decision"] == "k_of_n" else None, consecutive=int(v["consecutive"]))
 
 
 class MonitorNode(Node):

@@ -125,8 +125,7 @@ def test_init_follows_eq_4_1():
     rng = np.random.default_rng(6)
     mu0 = np.array([1.0, -2.0, 0.5])
     S0 = np.diag([0.04, 0.25, 0.01])
-    ell = C.length_scale_init(3, augmented=(1, 2))
-    np.testing.assert_allclose(ell, [1.0, 0.7, 0.7])
+    ell = np.array([1.0, 0.7, 0.7])  # original state dim, then sin/cos dims (section 4-1)
     n = 4000
     rbf = C.init_rbf(n, mu0, S0, F, rng, ell=ell)
     gp = C.init_gp_controller(n, mu0, S0, F, rng, ell=ell, noise_std=0.01)

@@ -349,13 +349,6 @@ def test_to_dict_is_plain_json_data() -> None:
 
 
 # --- behaviour helpers ----------------------------------------------------------------------
-def test_noise_schedule_std_at() -> None:
-    raw = _raw()
-    raw["noise"]["schedule"] = [[10.0, 0.02], [20.0, 0.04]]
-    n = Scenario.from_dict(raw).noise
-    assert [n.std_at(t) for t in (0.0, 9.99, 10.0, 15.0, 20.0, 1e3)] == [0.01, 0.01, 0.02, 0.02, 0.04, 0.04]
-
-
 def _solved_trajectory(theta_end: float, x_end: float = 0.0) -> np.ndarray:
     t = np.arange(41) * 0.1
     x = np.zeros((41, 4))

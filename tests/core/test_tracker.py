@@ -88,7 +88,7 @@ def test_config_defaults_follow_the_thesis() -> None:
 
 @pytest.mark.parametrize("kwargs", [
     {"window": 1}, {"window": 10.5}, {"confidence": 1.0}, {"confidence": -0.1},
-    {"weights": (0.5, 0.5, 0.0, 0.5)}, {"weights": (1.5, -0.5, 0.0, 0.0)},
+    {"weights": (1.5, -0.5, 0.0, 0.0)}, {"weights": (0.0, 0.0, 0.0, 0.0)},
     {"weights": (0.25, 0.25, 0.25, 0.25)},  # nonzero weight on excluded state 2
     {"weights": (float("nan"), 0.5, 0.0, 0.5)}, {"weights": ()},
     {"decision_states": (0, 2)}, {"decision_states": (0, 7)}, {"decision_states": (0, 0)},
@@ -99,6 +99,13 @@ def test_config_defaults_follow_the_thesis() -> None:
 def test_config_validation(kwargs: dict) -> None:
     with pytest.raises(ValueError):
         TrackerConfig(**kwargs)
+
+
+def test_weights_are_scaled_to_sum_one_in_the_config_and_the_estimate():
+    """Eq. (7-5) is a weighted mean: w is used scaled to sum 1, wherever it comes from."""
+    assert TrackerConfig(weights=(0.5, 0.5, 0.0, 0.5)).weights == pytest.approx((1 / 3, 1 / 3, 0.0, 1 / 3))
+    r = np.random.default_rng(3).standard_normal((50, 4))
+    assert estimate_sigma(r, (0.5,) * 4) == pytest.approx(estimate_sigma(r, (0.25,) * 4))
 
 
 def test_config_from_dict_rejects_unknown_keys() -> None:
@@ -302,7 +309,7 @@ def test_estimate_sigma_squared_is_unbiased() -> None:
 
 @pytest.mark.parametrize("res,w", [
     (np.zeros((1, 4)), (0.25,) * 4), (np.zeros((10, 3)), (0.25,) * 4),
-    (np.full((10, 4), np.nan), (0.25,) * 4), (np.zeros((10, 4)), (0.5,) * 4),
+    (np.full((10, 4), np.nan), (0.25,) * 4), (np.zeros((10, 4)), (0.0,) * 4),
 ])
 def test_estimate_sigma_rejects_bad_input(res: np.ndarray, w: tuple) -> None:
     with pytest.raises(ValueError):

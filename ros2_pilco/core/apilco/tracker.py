@@ -32,6 +32,8 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy import stats
 
+from ros2_pilco.core.config.strict import check
+
 logger = logging.getLogger(__name__)
 
 Rule = Literal["all", "any", "k_of_n"]
@@ -54,23 +56,22 @@ def chi2_bounds(dof: int, confidence: float) -> tuple[float, float]:
     return float(stats.chi2.ppf(alpha, int(dof))), float(stats.chi2.isf(alpha, int(dof)))
 
 
-def _check_weights(weights: Any) -> np.ndarray:
+def _normalised_weights(weights: Any) -> np.ndarray:
+    """w of Eq. (7-5) scaled to sum 1 (it is a weighted mean)."""
     w = np.asarray(weights, dtype=float)
-    if w.ndim != 1 or w.size == 0:
-        raise ValueError(f"weights must be a non-empty 1-D sequence, got shape {w.shape}")
-    if not np.all(np.isfinite(w)) or np.any(w < 0):
-        raise ValueError(f"weights must be finite and >= 0, got {w.tolist()}")
-    if abs(w.sum() - 1.0) > 1e-9:
-        raise ValueError(f"weights must sum to 1 (Eq. 7-5 is a weighted mean), got sum {w.sum()}")
-    return w
+    check(w.ndim == 1 and w.size > 0, "weights", f"must be a non-empty list, got shape {w.shape}")
+    check(bool(np.all(np.isfinite(w)) and np.all(w >= 0) and w.sum() > 0), "weights",
+          f"must be >= 0 with a positive sum, got {w.tolist()}")
+    return w / w.sum()
 
 
 @dataclasses.dataclass(frozen=True)
 class TrackerConfig:
-    """Settings of the tracker; the state dimension D is ``len(weights)``.
+    """Settings of the tracker, validated here and only here (a bad one raises
+    :class:`~ros2_pilco.core.config.strict.Invalid` naming it); D is ``len(weights)``.
 
     window: N residuals per variance estimate (thesis: 30). confidence: two-sided chi2
-    interval (0.99). weights: w of Eq. (7-5), sum 1, zero on excluded states.
+    interval (0.99). weights: w of Eq. (7-5), zero on excluded states, scaled to sum 1.
     decision_states: indices used by the rule (None: all not excluded). excluded_states:
     states left out of decision and sigma estimate ((2,) = theta_dot for the cart-pole).
     rule/k: "all", "any" or "k_of_n" (k states). consecutive: M samples the rule must hold.
@@ -86,35 +87,31 @@ class TrackerConfig:
     consecutive: int = 1
 
     def __post_init__(self) -> None:
+        """Validates and normalises every setting; a bad one raises ``Invalid`` naming it."""
         set_ = functools.partial(object.__setattr__, self)
-        if isinstance(self.window, bool) or int(self.window) != self.window or self.window < 2:
-            raise ValueError(f"window must be an integer >= 2, got {self.window!r}")
-        chi2_bounds(int(self.window) - 1, float(self.confidence))  # validates confidence
-        w = _check_weights(self.weights)
+        check(not isinstance(self.window, bool) and int(self.window) == self.window and self.window >= 2, "window",
+              f"must be >= 2 (an integer: chi^2 has N-1 degrees of freedom), got {self.window!r}")
+        check(bool(np.isfinite(self.confidence)) and 0 < self.confidence < 1, "confidence",
+              f"must be in (0, 1), got {self.confidence!r}")
+        w = _normalised_weights(self.weights)
         dim = w.size
         excluded = _indices(self.excluded_states, dim, "excluded_states")
-        if any(w[i] != 0.0 for i in excluded):
-            raise ValueError(f"weights must be 0 on excluded_states {excluded}, got {w.tolist()}")
+        for i in excluded:
+            check(w[i] == 0.0, "excluded_states", f"entry {i} must index a state with weight 0")
         if self.decision_states is None:
             decision = tuple(i for i in range(dim) if i not in excluded)
         else:
             decision = _indices(self.decision_states, dim, "decision_states")
-            if set(decision) & set(excluded):
-                raise ValueError(f"decision_states {decision} overlap excluded_states {excluded}")
-        if not decision:
-            raise ValueError("no decision states left after exclusion")
-        if self.rule not in ("all", "any", "k_of_n"):
-            raise ValueError(f"rule must be 'all', 'any' or 'k_of_n', got {self.rule!r}")
+            check(not set(decision) & set(excluded), "decision_states", f"{decision} overlap excluded_states")
+        check(bool(decision), "excluded_states", "must leave at least one decision state")
+        check(self.rule in ("all", "any", "k_of_n"), "decision", f"must be all, any or k_of_n, got {self.rule!r}")
         if self.rule == "k_of_n":
-            if self.k is None or isinstance(self.k, bool) or int(self.k) != self.k:
-                raise ValueError(f"rule 'k_of_n' needs an integer k, got {self.k!r}")
-            if not 1 <= self.k <= len(decision):
-                raise ValueError(f"k must lie in [1, {len(decision)}], got {self.k}")
-        elif self.k is not None:
-            raise ValueError(f"k is only used with rule 'k_of_n', got k={self.k!r}")
+            check(self.k is not None and not isinstance(self.k, bool) and int(self.k) == self.k
+                  and 1 <= self.k <= len(decision), "k", f"must be an integer in [1, {len(decision)}] for k_of_n")
+        else:
+            check(self.k is None, "k", "is only used with decision k_of_n")
         c = self.consecutive
-        if isinstance(c, bool) or int(c) != c or c < 1:
-            raise ValueError(f"consecutive must be an integer >= 1, got {c!r}")
+        check(not isinstance(c, bool) and int(c) == c and c >= 1, "consecutive", f"must be an integer >= 1, got {c!r}")
         set_("window", int(self.window))
         set_("confidence", float(self.confidence))
         set_("weights", tuple(float(v) for v in w))
@@ -146,8 +143,8 @@ class TrackerConfig:
 
 def _indices(idx: Sequence[int], dim: int, name: str) -> tuple[int, ...]:
     out = tuple(int(i) for i in idx)
-    if any(not 0 <= i < dim for i in out) or len(set(out)) != len(out):
-        raise ValueError(f"{name} must be distinct indices in [0, {dim}), got {tuple(idx)}")
+    check(all(0 <= i < dim for i in out) and len(set(out)) == len(out), name,
+          f"must be distinct state indices in [0, {dim}), got {tuple(idx)}")
     return tuple(sorted(out))
 
 
@@ -284,9 +281,9 @@ def estimate_sigma(residuals: Any, weights: Sequence[float]) -> float:
     """Noise std from a whole zero-input trial, Eq. (7-5): sqrt(w . var[eps]).
 
     residuals: [T, D], all samples (not windowed), mean removed per state (ddof=1, so the
-    weighted variance is unbiased). weights: [D], sum 1 (thesis: [1/3, 1/3, 0, 1/3]).
+    weighted variance is unbiased). weights: [D], scaled to sum 1 (thesis: [1/3, 1/3, 0, 1/3]).
     """
-    w = _check_weights(weights)
+    w = _normalised_weights(weights)
     r = np.asarray(residuals, dtype=float)
     if r.ndim != 2 or r.shape[1] != w.size or r.shape[0] < 2:
         raise ValueError(f"residuals must be [T >= 2, {w.size}], got shape {r.shape}")

@@ -27,7 +27,8 @@ from typing import Any, Literal
 import numpy as np
 import yaml
 
-from ros2_pilco.core.config.strict import INTERNAL, build, check, convert, frozen_mapping, parse_cli, to_plain
+from ros2_pilco.core.apilco.tracker import TrackerConfig
+from ros2_pilco.core.config.strict import INTERNAL, Invalid, build, check, convert, frozen_mapping, parse_cli, to_plain
 from ros2_pilco.core.prediction.trig import wrap_to_pi
 
 # parameter names as in ros2_pilco.core.sim.noise: skew alpha (Eq. 6-5), Student-t degrees of
@@ -186,13 +187,6 @@ class NoiseSettings:
             check(self.params["a"] > 0 and self.params["a"] >= top, "params.a",
                   "must be > 0 and >= every std")
 
-    def std_at(self, t: float) -> float:
-        """Noise std in force at time ``t`` (s since start): last schedule step with t_i <= t."""
-        s = self.std
-        for ti, si in self.schedule:
-            if ti <= t:
-                s = si
-        return s
 
 
 POLICY_INPUT_NOISE = ("model", "sigma_pi")
@@ -302,25 +296,20 @@ class APilcoSettings:
     relearn_fresh_starts: int = 0  # first relearning search: also from this many fresh controllers (Eq. 4-1)
 
     def __post_init__(self) -> None:
-        check(self.window >= 2, "window", "must be >= 2 (chi^2 has N-1 degrees of freedom)")
-        check(0 < self.confidence < 1, "confidence", "must be in (0, 1)")
         check(self.variance_trial_duration > 0, "variance_trial_duration", "must be > 0")
         check(self.warm_start_trials >= 0, "warm_start_trials", "must be >= 0")
         check(self.confirm_trials >= 0, "confirm_trials", "must be >= 0")
         check(self.relearn_fresh_starts >= 0, "relearn_fresh_starts", "must be >= 0")
         check(self.false_alarm_tolerance >= 0, "false_alarm_tolerance", "must be >= 0")
-        check(self.consecutive >= 1, "consecutive", "must be >= 1")
-        check((self.k is not None) == (self.decision == "k_of_n"), "k", "is required by, and only used with, k_of_n")
-        check(len(set(self.excluded_states)) == len(self.excluded_states), "excluded_states",
-              "must be unique")
-        if self.weights:
-            check(all(w >= 0 for w in self.weights) and sum(self.weights) > 0, "weights",
-                  "must be >= 0 with a positive sum")
-            for i in self.excluded_states:
-                check(0 <= i < len(self.weights) and self.weights[i] == 0, "excluded_states",
-                      f"entry {i} must index a state with weight 0")
-            total = sum(self.weights)
-            object.__setattr__(self, "weights", tuple(w / total for w in self.weights))
+        if self.weights:  # else the scenario fills in equal weights once it knows the states
+            object.__setattr__(self, "weights", self.tracker().weights)
+
+    def tracker(self) -> TrackerConfig:
+        """The chi-squared tracker these settings describe (Eqs. 7-4, 7-5); its rules
+        (window, confidence, weights, states, decision) are validated there."""
+        return TrackerConfig(window=self.window, confidence=self.confidence, weights=tuple(self.weights),
+                             excluded_states=tuple(self.excluded_states), rule=self.decision, k=self.k,
+                             consecutive=self.consecutive)
 
 
 @dataclass(frozen=True)
@@ -375,13 +364,14 @@ class Scenario:
         check(self.success.window <= self.horizon * self.dt + 1e-9, "success.window",
               "must not exceed the trial duration")
         a = self.apilco
-        for i in a.excluded_states:
-            check(0 <= i < d, "apilco.excluded_states", f"entry {i} is not a state index < {d}")
         if not a.weights:
             keep = [i for i in range(d) if i not in a.excluded_states]
             check(bool(keep), "apilco.excluded_states", "must leave at least one state")
             w = tuple(1.0 / len(keep) if i in keep else 0.0 for i in range(d))
-            object.__setattr__(self, "apilco", dataclasses.replace(a, weights=w))
+            try:
+                object.__setattr__(self, "apilco", dataclasses.replace(a, weights=w))
+            except Invalid as e:
+                raise Invalid(f"apilco.{e.key}", e.msg) from None
         check(len(self.apilco.weights) == d, "apilco.weights", f"must have {d} entries")
         check(a.variance_trial_duration >= a.window * self.dt, "apilco.variance_trial_duration",
               "must cover at least `window` samples")

@@ -215,6 +215,27 @@ def _minimise(fun_vg, x0: np.ndarray, max_iter: int) -> tuple[np.ndarray, int, b
     return res.x, int(res.nit), bool(res.success)
 
 
+def _run(th0: np.ndarray, X: np.ndarray, Y: np.ndarray, lsx: np.ndarray, max_iter: int,
+         batched: bool) -> tuple[np.ndarray, list[int], list[bool]]:
+    """One training run from ``th0`` [E, P]: (theta [E, P], iterations, converged) per output."""
+    if batched:  # one L-BFGS per output, in lock step
+        res = minimise_batched(lambda th, idx: _value_grad(th, X, Y[:, idx], lsx), th0,
+                               bounds=(-LOG_BOUND, LOG_BOUND), max_iter=max_iter, gtol=1e-7, ftol=1e-12)
+        return res.x, list(res.iterations), list(res.converged)
+    rows, its, oks = [], [], []
+    for a in range(Y.shape[1]):
+
+        def vg_a(x: np.ndarray, a: int = a) -> tuple[Any, Any]:
+            vals, grads = _value_grad(x[None], X, Y[:, a : a + 1], lsx)
+            return vals[0], grads[0]
+
+        xa, nit, ok = _minimise(vg_a, th0[a], max_iter)
+        rows.append(xa)
+        its.append(nit)
+        oks.append(ok)
+    return np.stack(rows), its, oks
+
+
 def train_gp(
     X: Any,
     Y: Any,
@@ -262,23 +283,7 @@ def train_gp(
     lsx = _log_std(X)
     results, objectives, iters, conv = [], [], [], []
     for th0 in starts:
-        if batched:  # one L-BFGS per output, in lock step
-            res = minimise_batched(lambda th, idx: _value_grad(th, X, Y[:, idx], lsx), th0,
-                                   bounds=(-LOG_BOUND, LOG_BOUND), max_iter=max_iter, gtol=1e-7, ftol=1e-12)
-            th, its, oks = res.x, list(res.iterations), list(res.converged)
-        else:
-            rows, its, oks = [], [], []
-            for a in range(e):
-
-                def vg_a(x: np.ndarray, a: int = a) -> tuple[Any, Any]:
-                    vals, grads = _value_grad(x[None], X, Y[:, a : a + 1], lsx)
-                    return vals[0], grads[0]
-
-                xa, nit, ok = _minimise(vg_a, th0[a], max_iter)
-                rows.append(xa)
-                its.append(nit)
-                oks.append(ok)
-            th = np.stack(rows)
+        th, its, oks = _run(th0, X, Y, lsx, max_iter, batched)
         vals, _ = _value_grad(th, X, Y, lsx)
         vals = np.where(np.isfinite(vals), vals, np.inf)
         results.append(th)

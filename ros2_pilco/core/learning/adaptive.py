@@ -26,7 +26,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ros2_pilco.core.apilco.residuals import normalised, one_step
-from ros2_pilco.core.apilco.tracker import TrackerConfig, VarianceTracker
+from ros2_pilco.core.apilco.tracker import VarianceTracker
 from ros2_pilco.core.apilco.validation import residual_report
 from ros2_pilco.core.config.scenario import Scenario
 from ros2_pilco.core.learning.offline import TrialLog
@@ -44,14 +44,6 @@ from ros2_pilco.core.policy.deployable import Policy
 from ros2_pilco.core.sim.noise import NoiseSchedule
 from ros2_pilco.core.sim.system import SimulatedSystem
 from ros2_pilco.core.storage.provenance import versions
-
-
-def tracker_config(scn: Scenario) -> TrackerConfig:
-    """The scenario's A-PILCO tracker settings."""
-    a = scn.apilco
-    return TrackerConfig(window=a.window, confidence=a.confidence, weights=tuple(a.weights),
-                         excluded_states=tuple(a.excluded_states), rule=a.decision, k=a.k,
-                         consecutive=a.consecutive)
 
 
 def trial_residuals(session: PilcoSession, traj: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -168,7 +160,7 @@ def run_adaptive(scn: Scenario, *, seed: int, schedule: str, learn_trials: int, 
     pilco = run.session(SessionRequest(), run.start, learn_trials).pilco
     assert pilco is not None
     run.begin_operation(schedule)
-    tracker = VarianceTracker(tracker_config(scn), pilco.sigma_pi)
+    tracker = VarianceTracker(scn.apilco.tracker(), pilco.sigma_pi)
     progress(f"phase 2: operating for {operate_seconds:.0f} s with schedule {schedule!r} "
              f"(t = 0 at {run.t_op:.1f} s)")
     relearned, old_policy = False, pilco.policy

@@ -26,9 +26,6 @@ from ros2_pilco.core.gp.model import GPPosterior, check_finite, se_kernel
 from ros2_pilco.core.gp.moments import gp_moments
 from ros2_pilco.core.types import Array, Moments
 
-#: Initial length-scale for original states and for sin/cos-augmented ones (section 4-1).
-ELL_ORIGINAL = 1.0
-ELL_AUGMENTED = 0.7
 #: Standard deviation of initial RBF weights / GP-controller targets, Eq. (4-1).
 INIT_STD = 0.1
 
@@ -109,13 +106,6 @@ def validate(params: ControllerParams, *, check_values: bool = True) -> None:
 
 
 # ----------------------------------------------------------------- init
-def length_scale_init(n_dims: int, augmented: tuple[int, ...] = ()) -> np.ndarray:
-    """Per-dimension initial length-scales: 1 for original, 0.7 for sin/cos dims (section 4-1)."""
-    ell = np.full(n_dims, ELL_ORIGINAL)
-    ell[list(augmented)] = ELL_AUGMENTED
-    return ell
-
-
 def _log_ell(ell: Array | None, d: int, f: int) -> np.ndarray:
     ell = np.ones(d) if ell is None else np.asarray(ell, dtype=float)
     if ell.shape != (d,) or not np.all(ell > 0):
