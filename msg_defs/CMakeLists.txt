@@ -23,7 +23,9 @@ rosidl_generate_interfaces(${PROJECT_NAME}
 )
 
 # Building against the PyPI ROS 2 wheels (not /opt/ros): their exported CMake
-# targets carry include paths of the machine they were built on. Rewrite them.
+# targets carry include paths of the machine they were built on. Rewrite them
+# (nothing to rewrite, and nothing done, on an apt install).
+option(ROS2_PILCO_FIX_WHEEL_INCLUDES "rewrite the build-machine include paths of the PyPI ROS 2 wheels" ON)
 if(ROS2_PILCO_FIX_WHEEL_INCLUDES)
   include(cmake/fix_wheel_includes.cmake)
   ros2_pilco_fix_wheel_includes()

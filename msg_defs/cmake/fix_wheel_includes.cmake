@@ -3,13 +3,11 @@
 # The wheels' `<pkg>__rosidl_generator_py` imported targets list the build
 # machine's Python and NumPy include directories (under /opt/python/...), which
 # do not exist here, so CMake's generate step fails. Replace every such entry
-# with this interpreter's include directories. Only used when building against
-# the wheels (ROS2_PILCO_FIX_WHEEL_INCLUDES=ON); a real /opt/ros install needs
-# nothing of this.
+# with this interpreter's include directories. A /opt/ros install exports no
+# such paths, so there the function changes nothing.
 function(ros2_pilco_fix_wheel_includes)
-  find_package(Python3 REQUIRED COMPONENTS Interpreter Development.Module NumPy)
-  set(good_dirs ${Python3_INCLUDE_DIRS} ${Python3_NumPy_INCLUDE_DIRS})
   get_property(imported DIRECTORY "${CMAKE_CURRENT_SOURCE_DIR}" PROPERTY IMPORTED_TARGETS)
+  set(good_dirs "")
   foreach(target IN LISTS imported)
     get_target_property(dirs ${target} INTERFACE_INCLUDE_DIRECTORIES)
     if(NOT dirs)
@@ -25,6 +23,10 @@ function(ros2_pilco_fix_wheel_includes)
       endif()
     endforeach()
     if(changed)
+      if(NOT good_dirs)
+        find_package(Python3 REQUIRED COMPONENTS Interpreter Development.Module NumPy)
+        set(good_dirs ${Python3_INCLUDE_DIRS} ${Python3_NumPy_INCLUDE_DIRS})
+      endif()
       list(APPEND fixed ${good_dirs})
       list(REMOVE_DUPLICATES fixed)
       set_target_properties(${target} PROPERTIES INTERFACE_INCLUDE_DIRECTORIES "${fixed}")
