@@ -7,19 +7,25 @@
   <maintainer email="maintainers@ros2-pilco.invalid">ros2_pilco maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every ROS package and rosdep key the code imports (tests/packaging/test_package_xml.py).
+       JAX (the learner) has no rosdep key: pip install "jax[cpu]" (docs/install.md). -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>ros2_pilco_msgs</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-filelock</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -1,48 +1,32 @@
 """Launch plant, controller, monitor and learner on a ROS 2 install (`ros2 launch ros2_pilco ros2_pilco.launch.py`).
 
-Same graph as `ros2-pilco launch` (ros2_pilco/launcher.py): every node in one namespace
-(default /pilco) with the packaged parameters file, e.g.
+The same graph as `ros2-pilco launch`, from the same description (ros2_pilco/launcher.py):
+every node in one namespace (default /pilco) with the packaged parameters file, the scenario,
+use_sim_time (on while the simulated plant runs: it publishes /clock) and its SROS2 enclave
+<namespace>/<node>, e.g.
 
-    ros2 launch ros2_pilco ros2_pilco.launch.py scenario:=cartpole namespace:=pilco respawn:=true
+    ros2 launch ros2_pilco ros2_pilco.launch.py scenario:=cartpole respawn:=true
+    ros2 launch ros2_pilco ros2_pilco.launch.py nodes:="controller monitor learner"   # a real robot
+
+`ros2 launch ros2_pilco ros2_pilco.launch.py --show-args` lists the arguments.
 """
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
-from launch.substitutions import EnvironmentVariable, LaunchConfiguration
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch_ros.actions import Node
 
-NODES = ("plant", "controller", "monitor", "learner")
-BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")  # as ros2_pilco/launcher.py
+from ros2_pilco.launcher import LAUNCH_ARGUMENTS, launch_file_nodes
+
+
+def _nodes(context):
+    packaged = os.path.join(get_package_share_directory("ros2_pilco"), "config", "pilco.yaml")
+    return [Node(**kwargs) for kwargs in launch_file_nodes(context.launch_configurations, packaged_params=packaged)]
 
 
 def generate_launch_description():
-    default_params = os.path.join(get_package_share_directory("ros2_pilco"), "config", "pilco.yaml")
-    args = [
-        DeclareLaunchArgument("namespace", default_value="pilco", description="namespace of all nodes"),
-        DeclareLaunchArgument("params_file", default_value=default_params, description="ROS 2 parameters YAML"),
-        DeclareLaunchArgument("scenario", default_value="cartpole", description="scenario name or YAML path"),
-        DeclareLaunchArgument("respawn", default_value="false", description="restart a node that dies"),
-        DeclareLaunchArgument("blas_threads", default_value="1",
-                              description="BLAS/OpenMP threads per node unless the environment sets them"),
-    ]
-    # One BLAS thread per node unless the user's environment says otherwise: four node
-    # processes with a thread per core each oversubscribe a small machine.
-    blas_env = {v: EnvironmentVariable(v, default_value=LaunchConfiguration("blas_threads")) for v in BLAS_THREAD_VARS}
-    nodes = [
-        Node(
-            package="ros2_pilco",
-            executable=name,
-            name=name,
-            namespace=LaunchConfiguration("namespace"),
-            parameters=[LaunchConfiguration("params_file"), {"scenario": LaunchConfiguration("scenario")}],
-            respawn=LaunchConfiguration("respawn"),
-            respawn_delay=1.0,
-            additional_env=blas_env,
-            output="screen",
-        )
-        for name in NODES
-    ]
-    return LaunchDescription(args + nodes)
+    arguments = [DeclareLaunchArgument(name, default_value=default, description=text)
+                 for name, default, text in LAUNCH_ARGUMENTS]
+    return LaunchDescription([*arguments, OpaqueFunction(function=_nodes)])

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -113,13 +114,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return bench.run(quick=args.quick)
 
 
-def cmd_launch(args: argparse.Namespace) -> int:
-    from ros2_pilco.launcher import DEFAULT_PARAMS, NODE_MODULES, Launcher, node_specs
+def launch_specs(args: argparse.Namespace):
+    """The node command lines `ros2-pilco launch` starts (launcher.describe's graph)."""
+    from ros2_pilco.launcher import DEFAULT_PARAMS, NODE_MODULES, node_specs
 
     params = Path(args.params) if args.params else DEFAULT_PARAMS
     overrides: dict[str, dict[str, str]] = {n: {} for n in NODE_MODULES}
-    for n in NODE_MODULES:
-        overrides[n]["scenario"] = args.scenario
     if args.data_dir:
         overrides["learner"]["data_dir"] = args.data_dir
     if args.schedule:
@@ -133,14 +133,33 @@ def cmd_launch(args: argparse.Namespace) -> int:
         if node not in overrides or not key or not _:
             raise SystemExit(f"--param wants NODE:KEY=VALUE with NODE in {sorted(NODE_MODULES)}, got {item!r}")
         overrides[node][key] = value
-    specs = node_specs(args.nodes, namespace=args.namespace, params_file=params, overrides=overrides,
-                       blas_threads=args.blas_threads)
+    return node_specs(args.nodes, namespace=args.namespace, params_file=params, overrides=overrides,
+                      blas_threads=args.blas_threads, sim_time=args.sim_time, scenario=args.scenario)
+
+
+def use_local_discovery() -> str:
+    """Apply the ros2-pilco default ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (unless the
+    environment chooses the range) to this process and its children; return the network line."""
+    from ros2_pilco.launcher import discovery_defaults, network_summary
+
+    defaulted = discovery_defaults(os.environ)
+    os.environ.update(defaulted)
+    return network_summary(os.environ, defaulted)
+
+
+def cmd_launch(args: argparse.Namespace) -> int:
+    from ros2_pilco.launcher import Launcher
+
+    specs = launch_specs(args)
+    print(f"[launch] graph {args.namespace}: {', '.join(s.name for s in specs)}; {use_local_discovery()}",
+          flush=True)
     return Launcher(specs, respawn=args.respawn).run()
 
 
 def cmd_echo(args: argparse.Namespace) -> int:
     from ros2_pilco.nodes.echo import main as echo_main
 
+    print(f"[echo] {use_local_discovery()}", file=sys.stderr, flush=True)
     return echo_main(args.topic, count=args.count, namespace=args.namespace, timeout=args.timeout)
 
 
@@ -222,15 +241,21 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--quick", action="store_true", help="fewer repetitions, skip n = 1000")
     sp.set_defaults(func=cmd_bench)
 
+    from ros2_pilco.launcher import DEFAULT_NAMESPACE, DEFAULT_NODES, DEFAULT_SCENARIO, SIM_TIME_CHOICES
+
     sp = sub.add_parser("launch", help="start the ROS 2 nodes as separate processes",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
                         description="Starts plant, controller, monitor and learner (or --nodes ...), prefixes their "
-                                    "output, forwards Ctrl-C, and exits non-zero if a node dies unexpectedly.")
-    sp.add_argument("--scenario", default="cartpole", help="scenario name or YAML file, given to every node")
+                                    "output, forwards Ctrl-C, and exits non-zero if a node dies unexpectedly. "
+                                    "Discovery stays on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) unless "
+                                    "the environment sets ROS_AUTOMATIC_DISCOVERY_RANGE (docs/network.md).")
+    sp.add_argument("--scenario", default=DEFAULT_SCENARIO, help="scenario name or YAML file, given to every node")
     sp.add_argument("--params", default=None, help="ROS 2 parameters YAML (default: the packaged config/pilco.yaml)")
-    sp.add_argument("--nodes", nargs="+", default=["plant", "controller", "monitor", "learner"],
-                    help="which nodes to start")
-    sp.add_argument("--namespace", default="/pilco", help="namespace of the whole graph")
+    sp.add_argument("--nodes", nargs="+", default=list(DEFAULT_NODES), help="which nodes to start")
+    sp.add_argument("--namespace", default=DEFAULT_NAMESPACE, help="namespace of the whole graph")
+    sp.add_argument("--sim-time", default="auto", choices=SIM_TIME_CHOICES,
+                    help="use_sim_time of every node; auto: on when the simulated plant is started (it "
+                         "publishes /clock), off for a real robot")
     sp.add_argument("--respawn", action="store_true", help="restart a node that dies instead of stopping")
     sp.add_argument("--data-dir", default=None, help="learner data directory (journal, trials, model, policy)")
     sp.add_argument("--schedule", default=None, help="plant noise schedule, e.g. '0.01,60:0.04' (sigma 0.04 from t=60 s)")

@@ -1,10 +1,16 @@
-"""A small multi-process launcher for the ros2_pilco nodes (no `launch`/`launch_ros` needed).
+"""Both launchers of the ros2_pilco graph: the description they share, and a small multi-process
+launcher (no `launch`/`launch_ros` needed).
 
-Starts each node as a separate process of this interpreter, prefixes every
-output line with the node name, forwards SIGINT/SIGTERM to all nodes, respawns
-a node that died when asked to, and otherwise exits non-zero as soon as a node
-dies unexpectedly. On a real ROS 2 install, `launch/ros2_pilco.launch.py` does
-the same job with the same parameters file.
+:func:`describe` is the one description of the graph: which nodes, in which namespace, with
+which parameters (the parameters file, then ``scenario``, ``use_sim_time`` and the caller's
+overrides), environment and SROS2 enclave. ``ros2-pilco launch`` turns it into command lines
+(:func:`node_specs`) and runs them with :class:`Launcher`; ``launch/ros2_pilco.launch.py``
+turns it into ``launch_ros`` Node actions (:func:`launch_file_nodes`, from the launch
+arguments in :data:`LAUNCH_ARGUMENTS`), so the two start the same graph.
+
+:class:`Launcher` starts each node as a separate process of this interpreter, prefixes every
+output line with the node name, forwards SIGINT/SIGTERM to all nodes, respawns a node that
+died when asked to, and otherwise exits non-zero as soon as a node dies unexpectedly.
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Sequence
+from typing import IO, Any, Mapping, Sequence
 
 log = logging.getLogger("ros2_pilco.launch")
 
@@ -28,14 +34,68 @@ NODE_MODULES = {
     "monitor": "ros2_pilco.nodes.monitor",
     "learner": "ros2_pilco.nodes.learner",
 }
+DEFAULT_NODES = ("plant", "controller", "monitor", "learner")
+DEFAULT_NAMESPACE = "/pilco"
+DEFAULT_SCENARIO = "cartpole"
 DEFAULT_PARAMS = Path(__file__).resolve().parent / "config" / "pilco.yaml"
+RESPAWN_DELAY = 1.0  # s before a dead node is started again
 # Thread-pool variables of the BLAS/LAPACK builds numpy and scipy ship with. Four node
 # processes on a few cores each spawning one BLAS thread per core oversubscribe the CPU:
 # measured under load, a 300 x 300 Cholesky + solve took 24 ms with OpenBLAS's default
 # threads and 8 ms with one thread (n = 1000: 172 vs 163 ms).
 BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+SIM_TIME_CHOICES = ("auto", "true", "false")
 
 
+@dataclass(frozen=True)
+class NodeLaunch:
+    """One node of the graph as both launchers start it."""
+
+    name: str  # node name = `ros2 run ros2_pilco <name>` executable = module ros2_pilco.nodes.<name>
+    namespace: str
+    parameters: dict[str, Any]  # applied after the parameters file, so they beat it
+    env: dict[str, str]  # added to (and overriding) the launcher's environment
+    enclave: str  # SROS2 enclave (security/ros2_pilco_policy.xml); used when ROS_SECURITY_ENABLE=true
+
+
+def sim_time_for(nodes: Sequence[str], choice: str | bool | None = "auto") -> bool:
+    """``use_sim_time`` of the graph: on when the simulated plant runs ("auto"), or as chosen.
+
+    The simulated plant publishes ``/clock``; a real robot's graph (no plant node) runs on wall time.
+    """
+    if isinstance(choice, bool):
+        return choice
+    if choice in (None, "auto"):
+        return "plant" in nodes
+    if choice not in SIM_TIME_CHOICES:
+        raise ValueError(f"use_sim_time must be one of {', '.join(SIM_TIME_CHOICES)}, got {choice!r}")
+    return choice == "true"
+
+
+def describe(nodes: Sequence[str] = DEFAULT_NODES, *, namespace: str = DEFAULT_NAMESPACE,
+             scenario: str = DEFAULT_SCENARIO, sim_time: str | bool | None = "auto",
+             overrides: Mapping[str, Mapping[str, Any]] | None = None, blas_threads: int = 1) -> list[NodeLaunch]:
+    """The graph: every node gets ``scenario`` and ``use_sim_time``, then its ``overrides``.
+
+    ``blas_threads`` > 0 caps each node's BLAS thread pool unless the caller's environment
+    already sets that variable; 0 leaves the environment alone.
+    """
+    if blas_threads < 0:
+        raise ValueError(f"blas_threads must be >= 0, got {blas_threads}")
+    unknown = [n for n in nodes if n not in NODE_MODULES]
+    if unknown:
+        raise ValueError(f"unknown node {unknown[0]!r}; choose from {', '.join(NODE_MODULES)}")
+    if not namespace.startswith("/"):
+        namespace = "/" + namespace
+    use_sim_time = sim_time_for(nodes, sim_time)
+    env = {v: str(blas_threads) for v in BLAS_THREAD_VARS if blas_threads and v not in os.environ}
+    return [NodeLaunch(name, namespace,
+                       {"scenario": scenario, "use_sim_time": use_sim_time, **(overrides or {}).get(name, {})},
+                       dict(env), f"{namespace.rstrip('/')}/{name}")
+            for name in nodes]
+
+
+# ------------------------------------------------------------------ `ros2-pilco launch`
 @dataclass
 class NodeSpec:
     """How to start one node process."""
@@ -53,28 +113,104 @@ class _Running:
     threads: list[threading.Thread] = field(default_factory=list)
 
 
-def node_specs(nodes: Sequence[str], *, namespace: str, params_file: Path | None,
-               overrides: dict[str, dict[str, str]] | None = None, blas_threads: int = 1) -> list[NodeSpec]:
-    """Build the command lines: `python -m <module> --ros-args -r __ns:=<ns> --params-file <f> -p k:=v`.
+def ros_arg_value(value: Any) -> str:
+    """A parameter value as ``-p name:=value`` text (rcl parses it as YAML)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
 
-    ``blas_threads`` > 0 caps each node's BLAS thread pool unless the caller's environment
-    already sets that variable; 0 leaves the environment alone.
-    """
-    if blas_threads < 0:
-        raise ValueError(f"blas_threads must be >= 0, got {blas_threads}")
-    env = {v: str(blas_threads) for v in BLAS_THREAD_VARS if blas_threads and v not in os.environ}
+
+def specs_for(graph: Sequence[NodeLaunch], params_file: Path | None) -> list[NodeSpec]:
+    """Command lines ``python -m ros2_pilco.nodes.start <node> --ros-args -r __ns:=<ns>
+    --enclave <e> --params-file <f> -p k:=v ...`` of a described graph."""
     specs = []
-    for name in nodes:
-        if name not in NODE_MODULES:
-            raise ValueError(f"unknown node {name!r}; choose from {', '.join(NODE_MODULES)}")
+    for d in graph:
         # via nodes.start: Ctrl-C while the node is still importing exits cleanly too
-        argv = [sys.executable, "-m", "ros2_pilco.nodes.start", name, "--ros-args", "-r", f"__ns:={namespace}"]
+        argv = [sys.executable, "-m", "ros2_pilco.nodes.start", d.name, "--ros-args", "-r", f"__ns:={d.namespace}",
+                "--enclave", d.enclave]
         if params_file is not None:
             argv += ["--params-file", str(params_file)]
-        for key, value in (overrides or {}).get(name, {}).items():
-            argv += ["-p", f"{key}:={value}"]
-        specs.append(NodeSpec(name, argv, dict(env)))
+        for key, value in d.parameters.items():
+            argv += ["-p", f"{key}:={ros_arg_value(value)}"]
+        specs.append(NodeSpec(d.name, argv, dict(d.env)))
     return specs
+
+
+def node_specs(nodes: Sequence[str], *, namespace: str, params_file: Path | None,
+               overrides: dict[str, dict[str, str]] | None = None, blas_threads: int = 1,
+               sim_time: str | bool | None = "auto", scenario: str = DEFAULT_SCENARIO) -> list[NodeSpec]:
+    """The command lines of :func:`describe`'s graph (see :func:`specs_for`)."""
+    graph = describe(nodes, namespace=namespace, scenario=scenario, sim_time=sim_time, overrides=overrides,
+                     blas_threads=blas_threads)
+    return specs_for(graph, params_file)
+
+
+def discovery_defaults(environ: Mapping[str, str]) -> dict[str, str]:
+    """``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless the environment already chooses the
+    discovery range (``ROS_AUTOMATIC_DISCOVERY_RANGE``, or the older ``ROS_LOCALHOST_ONLY``):
+    a learning demo should not appear on every host of the network."""
+    if environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") or environ.get("ROS_LOCALHOST_ONLY"):
+        return {}
+    return {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+
+
+def network_summary(environ: Mapping[str, str], defaulted: Mapping[str, str] | None = None) -> str:
+    """One line naming the DDS domain and the discovery range the graph runs with."""
+    domain = environ.get("ROS_DOMAIN_ID") or ""
+    where = f"ROS_DOMAIN_ID={domain}" if domain else "ROS_DOMAIN_ID=0 (unset)"
+    if environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE"):
+        rng = environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]
+        how = "this launcher's default; export ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET to reach other hosts" \
+            if "ROS_AUTOMATIC_DISCOVERY_RANGE" in (defaulted or {}) else "from the environment"
+        disc = f"discovery {rng} ({how})"
+    elif environ.get("ROS_LOCALHOST_ONLY"):
+        disc = f"ROS_LOCALHOST_ONLY={environ['ROS_LOCALHOST_ONLY']} (from the environment)"
+    else:
+        disc = "discovery SUBNET (the ROS 2 default)"
+    peers = f", static peers {environ['ROS_STATIC_PEERS']}" if environ.get("ROS_STATIC_PEERS") else ""
+    return f"DDS domain {where}, {disc}{peers}"
+
+
+# ------------------------------------------------------------------ launch/ros2_pilco.launch.py
+#: The launch file's arguments: (name, default, description). Every default is the
+#: corresponding default of `ros2-pilco launch`; params_file "" means the packaged file.
+LAUNCH_ARGUMENTS: tuple[tuple[str, str, str], ...] = (
+    ("namespace", DEFAULT_NAMESPACE, "namespace of all nodes"),
+    ("params_file", "", "ROS 2 parameters YAML (default: the packaged config/pilco.yaml)"),
+    ("scenario", DEFAULT_SCENARIO, "scenario name or YAML path, given to every node"),
+    ("nodes", " ".join(DEFAULT_NODES), "which nodes to start (space-separated)"),
+    ("use_sim_time", "auto", "auto: simulated time (/clock) when the simulated plant is started; true | false"),
+    ("respawn", "false", "restart a node that dies"),
+    ("blas_threads", "1", "BLAS/OpenMP threads per node unless the environment sets them (0: leave it alone)"),
+)
+
+
+def _flag(name: str, text: str) -> bool:
+    if text.strip().lower() in ("true", "1", "yes", "on"):
+        return True
+    if text.strip().lower() in ("false", "0", "no", "off"):
+        return False
+    raise ValueError(f"launch argument {name}:={text!r}: expected true or false")
+
+
+def launch_file_nodes(arguments: Mapping[str, str], *, packaged_params: str) -> list[dict[str, Any]]:
+    """Keyword arguments of the ``launch_ros.actions.Node`` actions the launch file starts,
+    from its launch arguments (missing ones take their :data:`LAUNCH_ARGUMENTS` default)."""
+    a = {name: str(arguments.get(name, default)) for name, default, _ in LAUNCH_ARGUMENTS}
+    try:
+        blas = int(a["blas_threads"])
+    except ValueError:
+        raise ValueError(f"launch argument blas_threads:={a['blas_threads']!r}: expected an integer") from None
+    graph = describe(a["nodes"].replace(",", " ").split(), namespace=a["namespace"], scenario=a["scenario"],
+                     sim_time=a["use_sim_time"].strip().lower(), blas_threads=blas)
+    respawn = _flag("respawn", a["respawn"])
+    params = a["params_file"] or packaged_params
+    return [dict(package="ros2_pilco", executable=d.name, name=d.name, namespace=d.namespace,
+                 parameters=[params, d.parameters], additional_env=d.env, ros_arguments=["--enclave", d.enclave],
+                 respawn=respawn, respawn_delay=RESPAWN_DELAY, output="screen")
+            for d in graph]
 
 
 def _pump(name: str, stream: IO[bytes], out: IO[str], lock: threading.Lock) -> None:
@@ -89,7 +225,7 @@ def _pump(name: str, stream: IO[bytes], out: IO[str], lock: threading.Lock) -> N
 class Launcher:
     """Supervise a set of node processes until a signal arrives or a node dies."""
 
-    def __init__(self, specs: Sequence[NodeSpec], *, respawn: bool = False, respawn_delay: float = 1.0,
+    def __init__(self, specs: Sequence[NodeSpec], *, respawn: bool = False, respawn_delay: float = RESPAWN_DELAY,
                  max_respawns: int = 20, out: IO[str] | None = None, stop_timeout: float = 15.0) -> None:
         self.specs = list(specs)
         self.respawn = respawn

@@ -27,6 +27,8 @@
     command_timeout: 0.5          # s without a command -> zero force (watchdog, logged); 0 disables
     noise.schedule_clock: sim     # noise.schedule times count from plant start (sim) or from the last reset (reset)
     publish_ground_truth: true    # also publish the true state on ground_truth (simulation only)
+    publish_clock: true           # publish the simulated time on /clock (read-only); the launchers start
+                                  # every node with use_sim_time when they start this plant
     #   u_max: 10.0               # actuator limit, commands are clipped to +-u_max (scenario controller.u_max)
     #   seed: 0                   # initial-state and noise generators (read-only; scenario seed)
     #   noise.kind: gaussian      # gaussian | skew_normal | student_t | salt_pepper (scenario noise.kind)

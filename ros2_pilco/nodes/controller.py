@@ -26,7 +26,7 @@ from std_msgs.msg import Float64MultiArray
 
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare, declare_scenario
-from ros2_pilco.nodes.runtime import run_node
+from ros2_pilco.nodes.runtime import run_node, steady_timer
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
 
 MODES = ("zero", "random", "policy")
@@ -69,7 +69,7 @@ class ControllerNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", conv.STATUS_QOS)
         self.create_subscription(JointState, "joint_states", self._on_state, conv.SENSOR_QOS)
         self.create_subscription(PolicyMsg, "policy", self._on_policy, conv.LATCHED_QOS)
-        self.diag_timer = self.create_timer(v["diagnostics_period"], self._publish_diagnostics)
+        self.diag_timer = steady_timer(self, v["diagnostics_period"], self._publish_diagnostics)
         self.log_timer = None
         self._apply(v, {"latency_log_period"})
         self.get_logger().info(f"controller for {scn.plant.name}: mode={v['mode']}, u_max={v['u_max']}, "
@@ -78,13 +78,13 @@ class ControllerNode(Node):
     def _apply(self, v: Values, changed: set[str]) -> None:
         if "diagnostics_period" in changed:
             self.destroy_timer(self.diag_timer)
-            self.diag_timer = self.create_timer(v["diagnostics_period"], self._publish_diagnostics)
+            self.diag_timer = steady_timer(self, v["diagnostics_period"], self._publish_diagnostics)
         if "latency_log_period" in changed:
             if self.log_timer is not None:
                 self.destroy_timer(self.log_timer)
                 self.log_timer = None
             if v["latency_log_period"] > 0:
-                self.log_timer = self.create_timer(v["latency_log_period"], self._log_latency)
+                self.log_timer = steady_timer(self, v["latency_log_period"], self._log_latency)
         if "mode" in changed:
             self._publish_diagnostics()
 

@@ -14,6 +14,9 @@ Conventions (also documented in the README):
   that ENDED at this sample: control ``k`` on joint ``JointMap.actuated[k]``, 0 on
   unactuated joints. An empty ``effort`` marks the first sample of an episode (after a
   reset), where no transition ends.
+* ``/clock`` (``rosgraph_msgs/Clock``): the simulated plant's time, the stamp of its newest
+  sample; with ``use_sim_time`` every node's clock follows it, so status and diagnostics
+  are stamped on the samples' time base.
 * ``effort_command`` (``std_msgs/Float64MultiArray``, the ros2_control forward-command
   convention): ``data`` = the F control values, no layout needed.
 * ``policy`` / ``model``: ``ros2_pilco_msgs/Policy`` and ``GPModel``, arrays as
@@ -32,6 +35,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt64MultiArray
 
@@ -57,6 +61,9 @@ LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=R
 #: Status and diagnostics topics.
 STATUS_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+#: ``/clock``: best effort, depth 1, as rclpy's and rclcpp's time sources subscribe to it.
+CLOCK_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT,
+                       durability=DurabilityPolicy.VOLATILE)
 #: ``learner/recorded``: only the newest acknowledgement matters.
 ACK_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)
@@ -79,6 +86,11 @@ def stamp_from_ns(ns: int) -> Time:
 
 def ns_from_stamp(stamp: Time) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def clock_msg(ns: int) -> Clock:
+    """``/clock`` at ``ns`` nanoseconds of simulated time."""
+    return Clock(clock=stamp_from_ns(ns))
 
 
 def dt_ns(dt: float) -> int:

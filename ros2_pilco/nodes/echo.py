@@ -1,8 +1,9 @@
 """`ros2-pilco echo <topic>`: a small stand-in for `ros2 topic echo` (no ros2 CLI on PyPI).
 
 The message type is discovered from the graph; messages are printed as YAML-like
-blocks separated by `---`. Transient-local publishers (policy, model) are
-matched with a transient-local subscription so the latest message arrives.
+blocks separated by `---`. The subscription matches the publishers' QoS, as `ros2 topic
+echo` does: transient local for policy and model (so the latest message arrives), best
+effort for `/clock`.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import time
 from typing import Any
 
 import rclpy
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -65,7 +67,8 @@ def main(topic: str, *, count: int = 0, namespace: str = "/pilco", timeout: floa
         cls = message_class(types[0])
         infos = node.get_publishers_info_by_topic(full)
         latched = any(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
-        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+        reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
         def show(msg: Any) -> None:
@@ -76,7 +79,7 @@ def main(topic: str, *, count: int = 0, namespace: str = "/pilco", timeout: floa
         node.create_subscription(cls, full, show, qos)
         while rclpy.ok() and (count <= 0 or received < count):
             rclpy.spin_once(node, timeout_sec=0.1)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         node.destroy_node()

@@ -60,7 +60,7 @@ from ros2_pilco.core.scenario import Scenario
 from ros2_pilco.core.tracker import estimate_sigma, noise_changed
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.params import ParameterError, ParamSpec, ParamWatcher, declare, declare_scenario
-from ros2_pilco.nodes.runtime import run_node
+from ros2_pilco.nodes.runtime import run_node, steady_timer
 from ros2_pilco_msgs.msg import GPModel, LearnerStatus
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
 from ros2_pilco_msgs.srv import Retrain
@@ -272,7 +272,7 @@ class LearnerNode(Node):
         name = v["controller_node"]
         self.controller_fqn = name if name.startswith("/") else \
             f"{self.get_namespace().rstrip('/')}/{name}"
-        self.create_timer(v["status_period"], self._publish_status, callback_group=misc)
+        steady_timer(self, v["status_period"], self._publish_status, callback_group=misc)
         self._log_resume()
         self._start_up()
 

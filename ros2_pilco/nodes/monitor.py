@@ -28,7 +28,7 @@ from ros2_pilco.core import residuals
 from ros2_pilco.core.tracker import TrackerConfig, VarianceTracker
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare, declare_scenario
-from ros2_pilco.nodes.runtime import run_node
+from ros2_pilco.nodes.runtime import run_node, steady_timer
 from ros2_pilco_msgs.msg import GPModel, TrackerStatus
 from ros2_pilco_msgs.srv import Retrain
 
@@ -104,7 +104,7 @@ class MonitorNode(Node):
         self.create_subscription(Float64MultiArray, "effort_command", self._on_command, conv.SENSOR_QOS)
         self.create_subscription(GPModel, "model", self._on_model, conv.LATCHED_QOS)
         self.retrain = self.create_client(Retrain, v["retrain.service"])
-        self.diag_timer = self.create_timer(v["diagnostics_period"], self._publish_diagnostics)
+        self.diag_timer = steady_timer(self, v["diagnostics_period"], self._publish_diagnostics)
         self.get_logger().info(f"monitor for {scn.plant.name}: N={v['window']}, confidence={v['confidence']}, "
                                f"weights={v['weights']}, excluded={v['excluded_states']}, decision={v['decision']}, "
                                f"retrain {'on' if v['retrain.enabled'] else 'off'} via {self.retrain.srv_name}")
@@ -122,7 +122,7 @@ class MonitorNode(Node):
             self.retrain = self.create_client(Retrain, v["retrain.service"])
         if "diagnostics_period" in changed:
             self.destroy_timer(self.diag_timer)
-            self.diag_timer = self.create_timer(v["diagnostics_period"], self._publish_diagnostics)
+            self.diag_timer = steady_timer(self, v["diagnostics_period"], self._publish_diagnostics)
 
     def _sigma_pi(self) -> float:
         s = self.params.values["sigma_pi"]

@@ -5,7 +5,10 @@ state on ``ground_truth`` (both ``sensor_msgs/JointState``, stamp = simulated ti
 sample, an exact multiple of dt; ``effort`` = the command applied over the step that ended
 at the sample, empty on the first sample of an episode; see ``conversions``), and
 ``[index, episode, stamp_ns]`` of every sample on ``~/sample_index``. Takes
-``effort_command`` (``std_msgs/Float64MultiArray``).
+``effort_command`` (``std_msgs/Float64MultiArray``). The simulated time is also published
+on ``/clock`` (``rosgraph_msgs/Clock``, before each sample), so nodes started with
+``use_sim_time`` (both launchers set it when the plant is simulated) share the samples' time
+base; the plant's own timers run on the steady clock (``runtime.steady_timer``).
 
 Two clocks: ``realtime`` steps on a timer every dt / real_time_factor wall seconds, holding
 the latest command (zero-order hold); ``lockstep`` integrates the next step as soon as a
@@ -35,6 +38,7 @@ import time
 
 import numpy as np
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt64MultiArray
 from std_srvs.srv import Trigger
@@ -43,7 +47,7 @@ from ros2_pilco.core.noise import NOISE_KINDS, NoiseModel, NoiseSchedule, make_n
 from ros2_pilco.core.plants import make_plant, simulate_step
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare, declare_scenario
-from ros2_pilco.nodes.runtime import run_node
+from ros2_pilco.nodes.runtime import run_node, steady_timer
 
 # scenario noise parameter names -> core.noise keyword names
 _NOISE_KEYS = {"skew_normal": {"alpha": "alpha"}, "student_t": {"dof": "nu"}, "salt_pepper": {"location": "a"}}
@@ -103,6 +107,8 @@ class PlantNode(Node):
             ParamSpec("noise.location", float(np_.get("a", 0.1)), "salt_pepper location a >= sigma "
                       "(Eq. 6-9)", 1e-9, 1e6),
             ParamSpec("publish_ground_truth", True, "also publish the true state on ground_truth"),
+            ParamSpec("publish_clock", True, "publish the simulated time on /clock (off when another "
+                      "simulation in the domain owns /clock)", read_only=True),
         ]
         v = declare(self, self.specs)
         self.noise, self.schedule = build_noise(v)
@@ -113,6 +119,7 @@ class PlantNode(Node):
         self.pub_state = self.create_publisher(JointState, "joint_states", conv.RECORD_QOS)
         self.pub_truth = self.create_publisher(JointState, "ground_truth", conv.SENSOR_QOS)
         self.pub_index = self.create_publisher(UInt64MultiArray, "~/sample_index", conv.SENSOR_QOS)
+        self.pub_clock = self.create_publisher(Clock, "/clock", conv.CLOCK_QOS) if v["publish_clock"] else None
         self.create_subscription(Float64MultiArray, "effort_command", self._on_command, conv.SENSOR_QOS)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.recorder = None  # subscription to the recorder's acknowledgements
@@ -139,8 +146,8 @@ class PlantNode(Node):
         self.step_timer = None
         self.pace_timer = None  # lockstep_max_rate: one-shot timer of a deferred step
         self.pending: np.ndarray | None = None
-        self.watchdog_timer = self.create_timer(0.02, self._watchdog)
-        self.create_timer(30.0, self._log_counts)
+        self.watchdog_timer = steady_timer(self, 0.02, self._watchdog)
+        steady_timer(self, 30.0, self._log_counts)
         self._start_episode()
         self._configure_clock()
         self.get_logger().info(
@@ -166,7 +173,7 @@ class PlantNode(Node):
             self.step_timer = None
         v = self.params.values
         if v["mode"] == "realtime":
-            self.step_timer = self.create_timer(self.dt / v["real_time_factor"], self._tick)
+            self.step_timer = steady_timer(self, self.dt / v["real_time_factor"], self._tick)
 
     # ---------------------------------------------------------------- stepping
     def _sigma_now(self) -> float:
@@ -179,6 +186,8 @@ class PlantNode(Node):
         stamp = self.k * self.dt_ns
         sigma = self._sigma_now()
         eps = self.noise.sample(self.rng_noise, self.jm.state_dim, sigma=sigma)
+        if self.pub_clock is not None:  # first: a node that stamps on receiving the sample is at its time
+            self.pub_clock.publish(conv.clock_msg(stamp))
         self.pub_state.publish(conv.joint_state_msg(self.jm, self.x + eps, stamp, effort))
         if self.params.values["publish_ground_truth"]:
             self.pub_truth.publish(conv.joint_state_msg(self.jm, self.x, stamp, effort))
@@ -275,7 +284,7 @@ class PlantNode(Node):
         rate = self.params.values["lockstep_max_rate"]
         wait = self.published_wall + 1.0 / rate - time.monotonic() if rate > 0 else 0.0
         if wait > 0:  # too early: step when the pacing period is over
-            self.pace_timer = self.create_timer(wait, self._paced_step)
+            self.pace_timer = steady_timer(self, wait, self._paced_step)
             return
         if self._recorder_behind():
             return  # stepped by _on_recorded, or by _watchdog on a timeout

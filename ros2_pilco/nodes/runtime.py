@@ -1,4 +1,4 @@
-"""Shared node entry-point plumbing: init, spin, clean shutdown on SIGINT/SIGTERM."""
+"""Shared node plumbing: init, spin, clean shutdown on SIGINT/SIGTERM; steady timers."""
 
 from __future__ import annotations
 
@@ -12,9 +12,12 @@ from typing import Callable, Sequence
 
 import rclpy
 import rclpy.logging
+from rclpy.callback_groups import CallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.timer import Timer
 
 from ros2_pilco.nodes.params import ParameterError
 
@@ -22,6 +25,17 @@ from ros2_pilco.nodes.params import ParameterError
 # context shut down, executor threads joined by the interpreter) before it leaves anyway.
 EXIT_GRACE = 10.0
 SPIN_SLICE = 0.1  # s: longest wait of the executor before the stop flag is checked again
+
+
+def steady_timer(node: Node, period: float, callback: Callable[[], None],
+                 callback_group: CallbackGroup | None = None) -> Timer:
+    """A timer on the steady clock: it fires every ``period`` wall seconds whatever the node's
+    own clock does. With ``use_sim_time`` the node's clock follows ``/clock``, which stands
+    still while a lockstep plant waits and is driven by the plant itself; periodic status,
+    diagnostics and the plant's stepping keep going on this one, and the messages they
+    publish are still stamped with the node's (simulated) time."""
+    return node.create_timer(period, callback, callback_group=callback_group,
+                             clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
 class NodeLogHandler(logging.Handler):
