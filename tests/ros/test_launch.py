@@ -1,12 +1,12 @@
 """`ros2-pilco launch` over real DDS: nodes talk, SIGINT stops all cleanly, a death fails or respawns.
 
 Also checks the parameters file documents every parameter the nodes declare, and that the
-ROS launch file (which needs `launch_ros`, absent here) is valid Python naming real executables.
+launcher keeps discovery on this host unless the environment chooses otherwise, and says so.
+(The ROS launch file against this launcher: tests/packaging/test_launch_file.py.)
 """
 
 from __future__ import annotations
 
-import ast
 import os
 import re
 import signal
@@ -17,7 +17,7 @@ from sensor_msgs.msg import JointState
 
 from ros2_pilco.launcher import DEFAULT_PARAMS
 from ros2_pilco.nodes import conversions as conv
-from tests.ros.harness import wait_until
+from tests.ros.harness import VENV, NodeProcess, wait_until
 from tests.ros.node_helpers import NS, set_params
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -84,21 +84,6 @@ def test_a_killed_node_fails_the_launch_and_respawn_restarts_it(ros):
     assert respawn.stop(signal.SIGINT, timeout=30) == 0, respawn.output()
 
 
-def test_ros_launch_file_is_valid_and_names_installed_executables():
-    path = ROOT / "launch" / "ros2_pilco.launch.py"
-    tree = ast.parse(path.read_text(), filename=str(path))
-    compile(tree, str(path), "exec")
-    assert any(isinstance(n, ast.FunctionDef) and n.name == "generate_launch_description" for n in tree.body)
-    nodes = next(n for n in tree.body if isinstance(n, ast.Assign) and n.targets[0].id == "NODES")
-    names = ast.literal_eval(nodes.value)
-    assert set(names) == {"plant", "controller", "monitor", "learner"}
-    for n in names:  # colcon installs resource/nodes/<n> as lib/ros2_pilco/<n> (setup.py)
-        assert (ROOT / "resource" / "nodes" / n).is_file()
-    setup = (ROOT / "setup.py").read_text()
-    assert "launch/*.launch.py" in setup and "ros2_pilco/config/*.yaml" in setup
-    assert '"config", "pilco.yaml"' in path.read_text()
-
-
 def test_launcher_caps_blas_threads_per_node_unless_the_environment_sets_them(monkeypatch):
     import io
     import sys
@@ -162,3 +147,39 @@ def test_ctrl_c_inside_a_c_extensions_initialisation_still_exits_0(tmp_path):
                          timeout=60)
     assert run.returncode == 0, run.stdout + run.stderr
     assert "Traceback" not in run.stderr and "import finished" not in run.stdout, run.stdout + run.stderr
+
+
+def _environ_of(pid: int) -> dict[str, str]:
+    raw = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+    return dict(item.decode().split("=", 1) for item in raw if b"=" in item)
+
+
+def test_launch_keeps_discovery_on_this_host_unless_the_environment_chooses_and_names_the_domain(ros):
+    from ros2_pilco.launcher import discovery_defaults, network_summary
+
+    env = {k: v for k, v in ros.env.items() if k != "ROS_AUTOMATIC_DISCOVERY_RANGE"}
+    exe = str(VENV / "bin" / "ros2-pilco")
+    launch = NodeProcess("launch_default", [exe, "launch", "--nodes", "plant"], env,
+                         ros.tmp / "launch_default.log").start()
+    ros.processes.append(launch)
+    domain = ros.env["ROS_DOMAIN_ID"]
+    wait_until(lambda: _pid(launch, "plant"), 30, "plant pid")
+    out = launch.output()
+    assert (f"DDS domain ROS_DOMAIN_ID={domain}, discovery LOCALHOST (this launcher's default; export "
+            "ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET to reach other hosts)") in out, out
+    assert _environ_of(_pid(launch, "plant"))["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    ros.subscribe(JointState, f"{NS}/joint_states", conv.SENSOR_QOS).wait_for(2, timeout=30)  # found on localhost
+    assert launch.stop(signal.SIGINT, timeout=30) == 0, launch.output()
+
+    # the user's choice is kept (OFF: no discovery at all, so this test sends nothing off the host)
+    chosen = NodeProcess("launch_off", [exe, "launch", "--nodes", "plant"],
+                         dict(env, ROS_AUTOMATIC_DISCOVERY_RANGE="OFF"), ros.tmp / "launch_off.log").start()
+    ros.processes.append(chosen)
+    wait_until(lambda: _pid(chosen, "plant"), 30, "plant pid")
+    assert "discovery OFF (from the environment)" in chosen.output(), chosen.output()
+    assert _environ_of(_pid(chosen, "plant"))["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "OFF"
+    assert chosen.stop(signal.SIGINT, timeout=30) == 0, chosen.output()
+
+    assert discovery_defaults({"ROS_LOCALHOST_ONLY": "0"}) == {}  # the older variable is a choice too
+    assert discovery_defaults({}) == {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    assert network_summary({}) == "DDS domain ROS_DOMAIN_ID=0 (unset), discovery SUBNET (the ROS 2 default)"
