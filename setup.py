@@ -1,4 +1,4 @@
-"""colcon / ament_python shim: the Python metadata lives in pyproject.toml.
+"""setuptools entry point: the metadata is in setup.cfg; this adds what ROS needs.
 
 On a ROS 2 install, `colcon build` runs this file (as `python setup.py egg_info build install`)
 with the system's setuptools: 68.1 on Ubuntu 24.04. It adds what ament needs beyond the Python
@@ -15,19 +15,20 @@ from setuptools import setup
 
 PACKAGE = "ros2_pilco"
 LICENSE = "Apache-2.0"
-PYTHON = ">=3.10"
+# here, not in setup.cfg: from there setuptools 68 makes it an object colcon cannot read back
+PYTHON_REQUIRES = ">=3.10"
 
 
 def license_metadata() -> dict[str, str]:
-    """``project.license`` is dynamic: setuptools >= 77 takes the SPDX expression (PEP 639),
-    older ones (68.1 on Ubuntu 24.04, which colcon uses) only the plain licence field."""
+    """setuptools >= 77 takes the SPDX expression (PEP 639); older ones (68.1 on Ubuntu 24.04,
+    which colcon uses) only the plain licence field."""
     major = int(setuptools.__version__.split(".")[0])
     return {"license_expression": LICENSE} if major >= 77 else {"license": LICENSE}
 
 
 setup(
     **license_metadata(),
-    python_requires=PYTHON,
+    python_requires=PYTHON_REQUIRES,
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

@@ -1,7 +1,7 @@
 """The environment the colcon test builds in: a stand-in for Ubuntu 24.04 with ROS 2 Jazzy from apt.
 
 One virtual environment holds what such a machine has: Python with the ROS 2 Jazzy runtime and
-interface build tools (the PyPI wheels of the ``ros`` extra, at the versions pyproject.toml pins),
+interface build tools (the PyPI wheels of the ``ros`` extra, at the versions setup.cfg pins),
 numpy/scipy/PyYAML/matplotlib, colcon from PyPI and setuptools 68.1.2 (Ubuntu 24.04's). It does
 not contain ros2_pilco: the nodes can only run from the colcon install space. Creating it takes
 one to two minutes; it is kept in ``~/.cache/ros2_pilco/colcon-<hash>`` (or
@@ -10,12 +10,13 @@ one to two minutes; it is kept in ``~/.cache/ros2_pilco/colcon-<hash>`` (or
 
 from __future__ import annotations
 
+import configparser
 import fcntl
 import hashlib
 import os
+import shutil
 import subprocess
 import sys
-import tomllib
 import venv
 from pathlib import Path
 
@@ -29,13 +30,18 @@ COLCON = ("setuptools==68.1.2", "colcon-core==0.21.3", "colcon-ros==0.5.0", "col
 
 def requirements() -> list[str]:
     """The ROS 2 runtime and build tools of the `ros` extra, the base dependencies, colcon."""
-    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
-    return [*project["dependencies"], *project["optional-dependencies"]["ros"], *COLCON]
+    cfg = configparser.ConfigParser()
+    cfg.read(ROOT / "setup.cfg")
+
+    def lines(section: str, key: str) -> list[str]:
+        return [r.strip() for r in cfg[section][key].splitlines() if r.strip() and not r.strip().startswith("#")]
+
+    return [*lines("options", "install_requires"), *lines("options.extras_require", "ros"), *COLCON]
 
 
 def location() -> Path:
-    reqs = requirements()
-    key = hashlib.sha256("\n".join([sys.version, *reqs, (ROOT / "constraints.txt").read_text()]).encode())
+    pins = [ln for ln in (ROOT / "constraints.txt").read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    key = hashlib.sha256("\n".join([sys.version, *requirements(), *pins]).encode())
     if os.environ.get("ROS2_PILCO_COLCON_VENV"):
         return Path(os.environ["ROS2_PILCO_COLCON_VENV"])
     cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
@@ -71,6 +77,10 @@ def ensure() -> tuple[Path, float]:
         if stamp.is_file() and stamp.read_text() == want and (path / "bin" / "colcon").is_file():
             return path, 0.0
         start = time.monotonic()
+        if not os.environ.get("ROS2_PILCO_COLCON_VENV"):  # earlier requirements' venvs (~0.5 GB each)
+            for old in path.parent.glob("colcon-*"):
+                if old.is_dir() and old != path:
+                    shutil.rmtree(old, ignore_errors=True)
         venv.EnvBuilder(clear=True, with_pip=True).create(path)
         py = str(path / "bin" / "python")
         run = subprocess.run([py, "-m", "pip", "install", "--disable-pip-version-check", "-c",

@@ -117,7 +117,7 @@ def test_the_install_recipe_builds_both_packages_and_a_node_runs_from_the_instal
     build_s = time.monotonic() - t1
     out = (tmp_path / "recipe.log").read_text(errors="replace")
     assert build.returncode == 0, out[-6000:]
-    assert "Summary: 2 packages finished" in out, out[-3000:]
+    assert "Finished <<< ros2_pilco_msgs" in out and "Finished <<< ros2_pilco [" in out, out[-3000:]
     assert "setuptools 68.1.2" in out, "colcon's Python must run setup.py with Ubuntu 24.04's setuptools"
     install = workspace / "install"
     modules = next(line for line in out.splitlines() if line.startswith("modules ")).split()[1:]
