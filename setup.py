@@ -2,7 +2,7 @@
 
 On a ROS 2 install, `colcon build` runs this file (as `python setup.py egg_info build install`)
 with the system's setuptools: 68.1 on Ubuntu 24.04. It adds what ament needs beyond the Python
-package: the package marker, package.xml, the launch file and parameter files, and the
+package: the package marker, package.xml, the launch file, parameter files and SROS2 policy, and the
 `lib/ros2_pilco/<node>` executables that `ros2 run ros2_pilco <node>` looks for
 (resource/nodes/*; `#!/usr/bin/env python3`, so the learner runs in the Python environment that
 has JAX when one is active). The `ros2-pilco` console scripts go to `bin/`.
@@ -34,6 +34,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
         (f"share/{PACKAGE}/config", glob("ros2_pilco/config/*.yaml")),
+        (f"share/{PACKAGE}/security", glob("security/*.xml")),  # the SROS2 policy (docs/network.md)
         (f"lib/{PACKAGE}", glob("resource/nodes/*")),
     ],
 )

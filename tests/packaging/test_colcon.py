@@ -147,6 +147,21 @@ def test_the_install_recipe_builds_both_packages_and_a_node_runs_from_the_instal
     exe = Path(f"/proc/{plant.proc.pid}/cmdline").read_bytes().split(b"\0")
     assert str(install / "ros2_pilco" / "lib" / "ros2_pilco" / "plant").encode() in exe, exe
     assert plant.stop(timeout=30) == 0, plant.output()[-3000:]
+
+    # `colcon build --symlink-install` (setup.py runs in the build directory, which links only
+    # setup.py, setup.cfg and the sources): the installed package is the source tree
+    relink = [*lines[:2], f"cd {workspace}", "source install/setup.bash",
+              "colcon build --symlink-install --base-paths src/ros2_pilco",
+              'python3 -c "import ros2_pilco, os; print(\'linked\', os.path.realpath(ros2_pilco.__file__))"']
+    t3 = time.monotonic()
+    symlinked = bash(relink, env, tmp_path / "symlink.log", timeout=600)
+    relink_s = time.monotonic() - t3
+    out = (tmp_path / "symlink.log").read_text(errors="replace")
+    assert symlinked.returncode == 0, out[-4000:]
+    linked = Path(next(line for line in out.splitlines() if line.startswith("linked ")).split()[1])
+    assert linked == (workspace / "src" / "ros2_pilco" / "ros2_pilco" / "__init__.py").resolve(), linked
+    assert (install / "ros2_pilco" / "lib" / "ros2_pilco" / "plant").is_symlink()
     print(f"\ncolcon recipe: venv {'created in %.0f s' % created if created else 'reused'}, "
           f"build {build_s:.0f} s, plant's first samples {first_s:.1f} s after start, "
+          f"--symlink-install rebuild of ros2_pilco {relink_s:.0f} s, "
           f"total {time.monotonic() - t0:.0f} s")

@@ -153,6 +153,7 @@ def test_colcon_installs_the_launch_file_parameters_and_node_executables():
     assert data["lib/ros2_pilco"] == {f"resource/nodes/{n}" for n in NODE_MODULES}
     assert data["share/ament_index/resource_index/packages"] == {"resource/ros2_pilco"}
     assert data["share/ros2_pilco"] == {"package.xml"}
+    assert data["share/ros2_pilco/security"] == {"security/ros2_pilco_policy.xml"}
     for n in NODE_MODULES:
         script = ROOT / "resource" / "nodes" / n
         assert script.stat().st_mode & 0o111, f"{script} is not executable"
