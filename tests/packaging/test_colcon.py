@@ -151,7 +151,7 @@ def test_the_install_recipe_builds_both_packages_and_a_node_runs_from_the_instal
     # `colcon build --symlink-install` (setup.py runs in the build directory, which links only
     # setup.py, setup.cfg and the sources): the installed package is the source tree
     relink = [*lines[:2], f"cd {workspace}", "source install/setup.bash",
-              "colcon build --symlink-install --base-paths src/ros2_pilco",
+              "colcon build --symlink-install --base-paths src/ros2_pilco", "source install/setup.bash",
               'python3 -c "import ros2_pilco, os; print(\'linked\', os.path.realpath(ros2_pilco.__file__))"']
     t3 = time.monotonic()
     symlinked = bash(relink, env, tmp_path / "symlink.log", timeout=600)
