@@ -11,10 +11,12 @@ relearning session. The PyPI Fast DDS has no DDS Security, so enforcement itself
 from __future__ import annotations
 
 import signal
+import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from ros2_pilco.launcher import describe
+from tests.ros.harness import wait_until
 from tests.ros.node_helpers import NS
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -88,20 +90,28 @@ def test_the_policy_allows_everything_the_launched_nodes_do(ros, tmp_path):
                        "--param", "learner:auto_start=false")
     for n in NODES:
         ros.wait_for_node(n, timeout=60)
-    # the learner's parameter client and the monitor's retrain client exist from the start
-    ros.wait_for_service(f"{NS}/learner/retrain", timeout=30)
-    allowed = load_policy()
     node = ros.node
+
+    def endpoints(n: str) -> dict[str, set[str]]:
+        found = {"publish": node.get_publisher_names_and_types_by_node(n, NS),
+                 "subscribe": node.get_subscriber_names_and_types_by_node(n, NS),
+                 "reply": node.get_service_names_and_types_by_node(n, NS),
+                 "request": node.get_client_names_and_types_by_node(n, NS)}
+        return {kind: {name for name, _ in items} for kind, items in found.items()}
+
+    # discovery reports a node's endpoints one by one: wait until all kinds have arrived (the
+    # monitor's retrain client and the learner's reset and parameter clients exist from the start)
+    def complete() -> bool:
+        seen = {n: endpoints(n) for n in NODES}
+        return all(seen[n][k] for n in NODES for k in ("publish", "subscribe", "reply")) and \
+            len(seen["learner"]["request"]) >= 7 and seen["monitor"]["request"]
+    wait_until(complete, 30, "every node's endpoints in the graph")
+    time.sleep(1.0)  # and the stragglers
+    allowed = load_policy()
     missing = {}
     for n in NODES:
         perms = allowed[f"{NS}/{n}"]
-        used = {"publish": node.get_publisher_names_and_types_by_node(n, NS),
-                "subscribe": node.get_subscriber_names_and_types_by_node(n, NS),
-                "reply": node.get_service_names_and_types_by_node(n, NS),
-                "request": node.get_client_names_and_types_by_node(n, NS)}
-        for kind, endpoints in used.items():
-            names = {name for name, _ in endpoints}
-            assert names or kind == "request" and n in ("plant", "controller"), (n, kind)
+        for kind, names in endpoints(n).items():
             # an action's services and topics (<action>/_action/...) are allowed as the action
             action_kind = "execute" if kind in ("publish", "reply") else "call"
             gaps = sorted(name for name in names if name not in perms.get(kind, set())
