@@ -26,7 +26,7 @@ from std_msgs.msg import Float64MultiArray
 
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare, declare_scenario
-from ros2_pilco.nodes.runtime import run_node, steady_timer
+from ros2_pilco.nodes.runtime import run_node, stamp_now, steady_timer
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
 
 MODES = ("zero", "random", "policy")
@@ -146,6 +146,9 @@ class ControllerNode(Node):
 
     # ---------------------------------------------------------------- reporting
     def _publish_diagnostics(self) -> None:
+        stamp = stamp_now(self)
+        if stamp is None:
+            return
         recv, cb = _stats_ms(self.lat_recv), _stats_ms(self.lat_cb)
         values = {"mode": self.params.values["mode"],
                   "policy_session": -1 if self.policy is None else self.policy.session,
@@ -159,7 +162,7 @@ class ControllerNode(Node):
         level = DiagnosticStatus.WARN if bad else DiagnosticStatus.OK
         text = f"mode {values['mode']}, {self.counts['steps']} steps"
         arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.header.stamp = stamp
         arr.status = [conv.diagnostic_status(self.get_fully_qualified_name(), level, text, values)]
         self.pub_diag.publish(arr)
 

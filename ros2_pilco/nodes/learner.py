@@ -60,7 +60,7 @@ from ros2_pilco.core.scenario import Scenario
 from ros2_pilco.core.tracker import estimate_sigma, noise_changed
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.params import ParameterError, ParamSpec, ParamWatcher, declare, declare_scenario
-from ros2_pilco.nodes.runtime import run_node, steady_timer
+from ros2_pilco.nodes.runtime import run_node, stamp_now, steady_timer
 from ros2_pilco_msgs.msg import GPModel, LearnerStatus
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
 from ros2_pilco_msgs.srv import Retrain
@@ -738,8 +738,11 @@ class LearnerNode(Node):
         self._publish_status()
 
     def _publish_status(self) -> None:
+        stamp = stamp_now(self)
+        if stamp is None:
+            return
         msg = LearnerStatus()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = stamp
         msg.session, msg.trial, msg.phase = int(self.session), int(self.trial), self.phase
         msg.data_points = int(self.data_points)
         msg.trial_costs = [float(c) for c in self.costs]

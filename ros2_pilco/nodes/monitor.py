@@ -28,7 +28,7 @@ from ros2_pilco.core import residuals
 from ros2_pilco.core.tracker import TrackerConfig, VarianceTracker
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare, declare_scenario
-from ros2_pilco.nodes.runtime import run_node, steady_timer
+from ros2_pilco.nodes.runtime import run_node, stamp_now, steady_timer
 from ros2_pilco_msgs.msg import GPModel, TrackerStatus
 from ros2_pilco_msgs.srv import Retrain
 
@@ -267,6 +267,9 @@ class MonitorNode(Node):
         self.pub_status.publish(msg)
 
     def _publish_diagnostics(self) -> None:
+        stamp = stamp_now(self)
+        if stamp is None:
+            return
         st = self.status
         values = {**self.counts, "model_ready": self.model is not None, "sigma_pi": self._sigma_pi(),
                   "sigma_hat": float(st.sigma_hat) if st else float("nan"),
@@ -279,7 +282,7 @@ class MonitorNode(Node):
         else:
             level, text = DiagnosticStatus.OK, "tracking"
         arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.header.stamp = stamp
         arr.status = [conv.diagnostic_status(self.get_fully_qualified_name(), level, text, values)]
         self.pub_diag.publish(arr)
 

@@ -17,6 +17,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from builtin_interfaces.msg import Time
 from rclpy.timer import Timer
 
 from ros2_pilco.nodes.params import ParameterError
@@ -36,6 +37,19 @@ def steady_timer(node: Node, period: float, callback: Callable[[], None],
     publish are still stamped with the node's (simulated) time."""
     return node.create_timer(period, callback, callback_group=callback_group,
                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+def stamp_now(node: Node) -> Time | None:
+    """The node's time as a message stamp; None while it runs on simulated time and no
+    ``/clock`` has arrived yet (its clock reads 0, "no time"): status and diagnostics then wait
+    for the simulated plant's first tick rather than go out stamped 0."""
+    clock = node.get_clock()
+    now = clock.now()
+    if now.nanoseconds == 0 and getattr(clock, "ros_time_is_active", False):
+        node.get_logger().info("use_sim_time is on: waiting for /clock before publishing status",
+                               once=True)
+        return None
+    return now.to_msg()
 
 
 class NodeLogHandler(logging.Handler):
