@@ -1,4 +1,4 @@
-"""Shared node plumbing: init, spin, clean shutdown on SIGINT/SIGTERM; steady timers."""
+"""Shared node plumbing: init, spin, clean shutdown on SIGINT/SIGTERM; steady timers and stamps."""
 
 from __future__ import annotations
 
@@ -12,12 +12,12 @@ from typing import Callable, Sequence
 
 import rclpy
 import rclpy.logging
+from builtin_interfaces.msg import Time
 from rclpy.callback_groups import CallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
-from builtin_interfaces.msg import Time
 from rclpy.timer import Timer
 
 from ros2_pilco.nodes.params import ParameterError
