@@ -81,6 +81,8 @@ def ensure() -> tuple[Path, float]:
             for old in path.parent.glob("colcon-*"):
                 if old.is_dir() and old != path:
                     shutil.rmtree(old, ignore_errors=True)
+                elif old.suffix == ".lock" and old.stem != path.name:
+                    old.unlink(missing_ok=True)
         venv.EnvBuilder(clear=True, with_pip=True).create(path)
         py = str(path / "bin" / "python")
         run = subprocess.run([py, "-m", "pip", "install", "--disable-pip-version-check", "-c",
