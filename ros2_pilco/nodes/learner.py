@@ -55,7 +55,7 @@ from ros2_pilco.core.storage.persistence import ArtifactError
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.learner_world import RosTrials
 from ros2_pilco.nodes.params import ParameterError, ParamSpec, ParamWatcher, declare, declare_scenario
-from ros2_pilco.nodes.runtime import run_node
+from ros2_pilco.nodes.runtime import run_node, stamp_now, steady_timer
 
 
 class Stopped(Exception):
@@ -140,7 +140,7 @@ class LearnerNode(Node):
                                    cancel_callback=lambda _: CancelResponse.ACCEPT, callback_group=srv)
         self.world = RosTrials(self, self.values, scn.dt, self._check_stop, self._publish_policy,
                                lambda: self.acks.get("policy"), lambda: self.policy, srv)
-        self.create_timer(v["status_period"], self._publish_status, callback_group=misc)
+        steady_timer(self, v["status_period"], self._publish_status, callback_group=misc)
         self._start_up()
 
     # ================================================================ inputs
@@ -324,8 +324,11 @@ class LearnerNode(Node):
 
     # ================================================================ status
     def _publish_status(self) -> None:
+        stamp = stamp_now(self)
+        if stamp is None:
+            return
         self.pub_status.publish(conv.learner_status(
-            self.progress.progress, self.get_clock().now().to_msg(), data_points=self.data_points,
+            self.progress.progress, stamp, data_points=self.data_points,
             model_seconds=self.model_s, policy_seconds=self.policy_s, sigma_pi=self.sigma_pi, solved=self.solved,
             message=f"recorded={self.samples} rejected={self.rejected}" + (f"; {self.message}" if self.message else ""),
         ))

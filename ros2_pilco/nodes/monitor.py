@@ -34,7 +34,7 @@ from ros2_pilco.core.apilco import residuals
 from ros2_pilco.core.apilco.tracker import TrackerConfig, VarianceTracker
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare, declare_scenario
-from ros2_pilco.nodes.runtime import run_node
+from ros2_pilco.nodes.runtime import run_node, stamp_now, steady_timer
 
 _TRACKER_PARAMS = {"window", "confidence", "weights", "excluded_states", "decision", "k", "consecutive", "sigma_pi"}
 
@@ -111,7 +111,7 @@ class MonitorNode(Node):
         self.retrain = ActionClient(self, Relearn, v["retrain.action"])
         self.create_subscription(LearnerStatus, v["retrain.learner_status"], self._on_learner_status,
                                  conv.STATUS_QOS)
-        self.diag_timer = self.create_timer(v["diagnostics_period"], self._publish_diagnostics)
+        self.diag_timer = steady_timer(self, v["diagnostics_period"], self._publish_diagnostics)
         self.get_logger().info(f"monitor for {scn.plant.name}: N={v['window']}, confidence={v['confidence']}, "
                                f"weights={v['weights']}, excluded={v['excluded_states']}, decision={v['decision']}, "
                                f"retrain {'on' if v['retrain.enabled'] else 'off'} via {v['retrain.action']}")
@@ -129,7 +129,7 @@ class MonitorNode(Node):
             self.retrain = ActionClient(self, Relearn, v["retrain.action"])
         if "diagnostics_period" in changed:
             self.destroy_timer(self.diag_timer)
-            self.diag_timer = self.create_timer(v["diagnostics_period"], self._publish_diagnostics)
+            self.diag_timer = steady_timer(self, v["diagnostics_period"], self._publish_diagnostics)
 
     def _sigma_pi(self) -> float:
         s = self.params.values["sigma_pi"]
@@ -296,6 +296,9 @@ class MonitorNode(Node):
         self.pub_status.publish(msg)
 
     def _publish_diagnostics(self) -> None:
+        stamp = stamp_now(self)
+        if stamp is None:
+            return
         st = self.status
         values = {**self.counts, "model_ready": self.model is not None, "sigma_pi": self._sigma_pi(),
                   "sigma_hat": float(st.sigma_hat) if st else float("nan"),
@@ -308,7 +311,7 @@ class MonitorNode(Node):
         else:
             level, text = DiagnosticStatus.OK, "tracking"
         arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.header.stamp = stamp
         arr.status = [conv.diagnostic_status(self.get_fully_qualified_name(), level, text, values)]
         self.pub_diag.publish(arr)
 

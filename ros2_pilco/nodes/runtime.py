@@ -1,4 +1,4 @@
-"""Shared node entry-point plumbing: init, spin, clean shutdown on SIGINT/SIGTERM."""
+"""Shared node plumbing: init, spin, clean shutdown on SIGINT/SIGTERM; steady timers and stamps."""
 
 from __future__ import annotations
 
@@ -12,9 +12,13 @@ from typing import Callable, Sequence
 
 import rclpy
 import rclpy.logging
+from builtin_interfaces.msg import Time
+from rclpy.callback_groups import CallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.timer import Timer
 
 from ros2_pilco.nodes.params import ParameterError
 
@@ -22,6 +26,30 @@ from ros2_pilco.nodes.params import ParameterError
 # context shut down, executor threads joined by the interpreter) before it leaves anyway.
 EXIT_GRACE = 10.0
 SPIN_SLICE = 0.1  # s: longest wait of the executor before the stop flag is checked again
+
+
+def steady_timer(node: Node, period: float, callback: Callable[[], None],
+                 callback_group: CallbackGroup | None = None) -> Timer:
+    """A timer on the steady clock: it fires every ``period`` wall seconds whatever the node's
+    own clock does. With ``use_sim_time`` the node's clock follows ``/clock``, which stands
+    still while a lockstep plant waits and is driven by the plant itself; periodic status,
+    diagnostics and the plant's stepping keep going on this one, and the messages they
+    publish are still stamped with the node's (simulated) time."""
+    return node.create_timer(period, callback, callback_group=callback_group,
+                             clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+def stamp_now(node: Node) -> Time | None:
+    """The node's time as a message stamp; None while it runs on simulated time and no
+    ``/clock`` has arrived yet (its clock reads 0, "no time"): status and diagnostics then wait
+    for the simulated plant's first tick rather than go out stamped 0."""
+    clock = node.get_clock()
+    now = clock.now()
+    if now.nanoseconds == 0 and getattr(clock, "ros_time_is_active", False):
+        node.get_logger().info("use_sim_time is on: waiting for /clock before publishing status",
+                               once=True)
+        return None
+    return now.to_msg()
 
 
 class NodeLogHandler(logging.Handler):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 DEFAULT_PORT = 8080
@@ -69,17 +68,9 @@ def add_launch_arguments(sp: argparse.ArgumentParser) -> None:
 
 
 def launch_specs(args: argparse.Namespace) -> tuple[list, list]:
-    """(processes to start before the nodes, after them) for ``launch --record/--dashboard``."""
-    from ros2_pilco.launcher import NodeSpec
+    """(processes to start before the nodes, after them) for ``launch --record/--dashboard``
+    (the launcher's :func:`~ros2_pilco.launcher.describe_tools`, as the launch file)."""
+    from ros2_pilco.launcher import describe_tools, tool_specs
 
-    first, last = [], []
-    ros = ["--ros-args", "-r", f"__ns:={args.namespace}"]
-    if args.record:
-        argv = [sys.executable, "-m", "ros2_pilco.telemetry.recorder", "-o", str(args.record),
-                "--namespace", args.namespace, "--scenario", str(args.scenario), *ros]
-        first.append(NodeSpec("recorder", argv, stop_last=True))
-    if args.dashboard is not None:
-        argv = [sys.executable, "-m", "ros2_pilco.telemetry.dashboard", "--port", str(args.dashboard),
-                "--namespace", args.namespace, "--scenario", str(args.scenario), *ros]
-        last.append(NodeSpec("dashboard", argv))
-    return first, last
+    ns = args.namespace if args.namespace.startswith("/") else "/" + args.namespace
+    return tool_specs(describe_tools(args.record, args.dashboard, namespace=ns, scenario=args.scenario), ns)
