@@ -83,12 +83,10 @@
             <topic>joint_states</topic>
             <topic>effort_command</topic>
             <topic>model</topic>
+            <topic>learner/status</topic>
             <topic>/clock</topic>
           </topics>
-          <!-- asks the learner to relearn -->
-          <services request="ALLOW">
-            <service>learner/retrain</service>
-          </services>
+          <!-- asks the learner to relearn (its Relearn action) -->
           <actions call="ALLOW">
             <action>learner/relearn</action>
           </actions>
