@@ -80,7 +80,7 @@ def test_only_the_learner_publishes_policies_resets_the_plant_and_switches_the_c
     assert who("publish", "/clock") == {"plant"}
     assert who("request", f"{NS}/plant/reset") == {"learner"}
     assert who("request", f"{NS}/controller/set_parameters") == {"learner", "operator"}
-    assert who("request", f"{NS}/learner/retrain") == {"monitor", "operator"}
+    assert who("request", f"{NS}/learner/retrain") == {"operator"}  # the monitor uses the action
     assert who("call", f"{NS}/learner/relearn") == {"monitor", "operator"}
     assert who("execute", f"{NS}/learner/relearn") == {"learner"}
 
