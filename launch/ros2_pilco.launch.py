@@ -4,6 +4,7 @@ Same graph as `ros2-pilco launch` (ros2_pilco/launcher.py): every node in one na
 (default /pilco) with the packaged parameters file, e.g.
 
     ros2 launch ros2_pilco ros2_pilco.launch.py scenario:=cartpole namespace:=pilco respawn:=true
+    ros2 launch ros2_pilco ros2_pilco.launch.py scenario:=my_robot.yaml plant_node:=bridge
 """
 
 import os
@@ -24,6 +25,8 @@ def generate_launch_description():
         DeclareLaunchArgument("namespace", default_value="pilco", description="namespace of all nodes"),
         DeclareLaunchArgument("params_file", default_value=default_params, description="ROS 2 parameters YAML"),
         DeclareLaunchArgument("scenario", default_value="cartpole", description="scenario name or YAML path"),
+        DeclareLaunchArgument("plant_node", default_value="plant", choices=["plant", "bridge"],
+                              description="the node in the plant's place: the simulation, or the bridge to a robot"),
         DeclareLaunchArgument("respawn", default_value="false", description="restart a node that dies"),
         DeclareLaunchArgument("blas_threads", default_value="1",
                               description="BLAS/OpenMP threads per node unless the environment sets them"),
@@ -34,8 +37,8 @@ def generate_launch_description():
     nodes = [
         Node(
             package="ros2_pilco",
-            executable=name,
-            name=name,
+            executable=LaunchConfiguration("plant_node") if name == "plant" else name,
+            name=LaunchConfiguration("plant_node") if name == "plant" else name,
             namespace=LaunchConfiguration("namespace"),
             parameters=[LaunchConfiguration("params_file"), {"scenario": LaunchConfiguration("scenario")}],
             respawn=LaunchConfiguration("respawn"),

@@ -3,6 +3,7 @@ project(ros2_pilco_msgs)
 
 find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
+find_package(builtin_interfaces REQUIRED)
 find_package(std_msgs REQUIRED)
 
 set(msg_files
@@ -14,12 +15,13 @@ set(msg_files
 )
 set(srv_files
   "srv/Retrain.srv"
+  "srv/ResetEpisode.srv"
 )
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   ${msg_files}
   ${srv_files}
-  DEPENDENCIES std_msgs
+  DEPENDENCIES builtin_interfaces std_msgs
 )
 
 # Building against the PyPI ROS 2 wheels (not /opt/ros): their exported CMake

@@ -3,13 +3,14 @@
 <package format="3">
   <name>ros2_pilco_msgs</name>
   <version>0.1.0</version>
-  <description>PILCO-specific interfaces of ros2_pilco: policy, GP model, tracker and learner status, retrain service.</description>
+  <description>PILCO-specific interfaces of ros2_pilco: policy, GP model, tracker and learner status, retrain and reset-episode services.</description>
   <maintainer email="maintainers@ros2-pilco.invalid">ros2_pilco maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <buildtool_depend>ament_cmake</buildtool_depend>
   <buildtool_depend>rosidl_default_generators</buildtool_depend>
 
+  <depend>builtin_interfaces</depend>
   <depend>std_msgs</depend>
 
   <exec_depend>rosidl_default_runtime</exec_depend>

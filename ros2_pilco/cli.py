@@ -133,7 +133,8 @@ def cmd_launch(args: argparse.Namespace) -> int:
         if node not in overrides or not key or not _:
             raise SystemExit(f"--param wants NODE:KEY=VALUE with NODE in {sorted(NODE_MODULES)}, got {item!r}")
         overrides[node][key] = value
-    specs = node_specs(args.nodes, namespace=args.namespace, params_file=params, overrides=overrides,
+    nodes = [args.plant_node if n == "plant" else n for n in args.nodes]
+    specs = node_specs(nodes, namespace=args.namespace, params_file=params, overrides=overrides,
                        blas_threads=args.blas_threads)
     return Launcher(specs, respawn=args.respawn).run()
 
@@ -142,6 +143,12 @@ def cmd_echo(args: argparse.Namespace) -> int:
     from ros2_pilco.nodes.echo import main as echo_main
 
     return echo_main(args.topic, count=args.count, namespace=args.namespace, timeout=args.timeout)
+
+
+def cmd_confirm_reset(args: argparse.Namespace) -> int:
+    from ros2_pilco.nodes.confirm import main as confirm_main
+
+    return confirm_main(namespace=args.namespace, bridge=args.bridge, timeout=args.timeout)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -230,6 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--params", default=None, help="ROS 2 parameters YAML (default: the packaged config/pilco.yaml)")
     sp.add_argument("--nodes", nargs="+", default=["plant", "controller", "monitor", "learner"],
                     help="which nodes to start")
+    sp.add_argument("--plant-node", choices=("plant", "bridge"), default="plant",
+                    help="the node in the plant's place: the simulation, or the bridge to a robot (docs/robot.md)")
     sp.add_argument("--namespace", default="/pilco", help="namespace of the whole graph")
     sp.add_argument("--respawn", action="store_true", help="restart a node that dies instead of stopping")
     sp.add_argument("--data-dir", default=None, help="learner data directory (journal, trials, model, policy)")
@@ -242,6 +251,15 @@ def build_parser() -> argparse.ArgumentParser:
                     help="BLAS/OpenMP threads per node (OPENBLAS/OMP/MKL_NUM_THREADS, unless already set in the "
                          "environment); 0: leave the environment alone")
     sp.set_defaults(func=cmd_launch)
+
+    sp = sub.add_parser("confirm-reset", help="confirm an operator reset: the robot is in its initial state",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                        description="A robot bridge with reset.mode operator waits, at every new episode, until a "
+                                    "person has brought the robot to its initial state and confirms here.")
+    sp.add_argument("--namespace", default="/pilco")
+    sp.add_argument("--bridge", default="bridge", help="the bridge node's name (relative to --namespace)")
+    sp.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the bridge")
+    sp.set_defaults(func=cmd_confirm_reset)
 
     sp = sub.add_parser("echo", help="print messages of a topic (like `ros2 topic echo`)",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)

@@ -27,6 +27,7 @@ NODE_MODULES = {
     "controller": "ros2_pilco.nodes.controller",
     "monitor": "ros2_pilco.nodes.monitor",
     "learner": "ros2_pilco.nodes.learner",
+    "bridge": "ros2_pilco.nodes.bridge",  # in place of the plant: a robot (--nodes bridge controller monitor learner)
 }
 DEFAULT_PARAMS = Path(__file__).resolve().parent / "config" / "pilco.yaml"
 # Thread-pool variables of the BLAS/LAPACK builds numpy and scipy ship with. Four node

@@ -2,7 +2,7 @@
 std_msgs/Header header
 uint32 session
 uint32 trial
-string phase                  # idle | random_trial | warm_start_trial | policy_trial | confirm_trial | variance_trial | training_model | optimising_policy | operating | error
+string phase                  # idle | random_trial | warm_start_trial | policy_trial | confirm_trial | variance_trial | waiting_for_reset | training_model | optimising_policy | operating | error
 uint64 data_points
 float64[] trial_costs         # total cost of every trial of this session so far
 float64 last_model_seconds

@@ -27,7 +27,8 @@
     command_timeout: 0.5          # s without a command -> zero force (watchdog, logged); 0 disables
     noise.schedule_clock: sim     # noise.schedule times count from plant start (sim) or from the last reset (reset)
     publish_ground_truth: true    # also publish the true state on ground_truth (simulation only)
-    #   u_max: 10.0               # actuator limit, commands are clipped to +-u_max (scenario controller.u_max)
+    #   max_effort: [10.0]        # hard actuator limit per control, commands clamped to it (read-only; scenario
+                                  # plant.max_effort; a value here may only tighten it)
     #   seed: 0                   # initial-state and noise generators (read-only; scenario seed)
     #   noise.kind: gaussian      # gaussian | skew_normal | student_t | salt_pepper (scenario noise.kind)
     #   noise.std: 0.01           # measurement-noise sigma before the first schedule step (scenario noise.std)
@@ -43,7 +44,10 @@
     mode: zero                    # zero | random (uniform in +-u_max, seeded) | policy (last valid policy)
     diagnostics_period: 1.0       # s between /diagnostics messages (mode, counters, decision latency)
     latency_log_period: 10.0      # s between decision-latency log lines; 0: never
-    #   u_max: 10.0               # amplitude of random commands (scenario controller.u_max)
+    #   u_max: 10.0               # amplitude of random commands, at most max_effort (scenario controller.u_max)
+    #   max_effort: [10.0]        # hard actuator limit per control: every command is clamped to it and a policy
+                                  # whose u_max exceeds it is rejected (read-only; scenario plant.max_effort;
+                                  # a value here may only tighten it)
     #   seed: 0                   # random-mode generator (read-only; scenario seed)
 
 /**/monitor:
@@ -75,7 +79,9 @@
     auto_start: true              # learn at start-up if nothing was learned yet; resume an unfinished session
     stop_when_solved: true        # end a session at the first solved policy trial; in a relearning session
                                   # the new policy must also beat the old one (see confirm_trials)
-    plant_reset_service: plant/reset   # std_srvs/Trigger service resetting the plant (relative name)
+    plant_reset_service: plant/reset   # ros2_pilco_msgs/ResetEpisode service of the plant or the bridge (relative name)
+    reset_timeout: 0.0            # s to wait for a new episode; 0.0: as long as the reset service is there (a
+                                  # homing routine or an operator may take minutes; the status shows waiting_for_reset)
     controller_node: controller   # node whose 'mode' parameter is set per trial (relative name)
     service_timeout: 10.0         # s to wait for a service / parameter answer
     trial_timeout: 0.0            # wall s per trial; 0.0: 3 H dt + 30
@@ -92,3 +98,25 @@
     #   variance_trial_duration: 50.0  # s of zero input in a variance trial (scenario apilco.variance_trial_duration)
     #   policy_search_seconds: 0.0  # wall-time budget per policy search, best policy so far kept; 0.0: none
                                     # (scenario learning.policy_search_seconds)
+
+/**/bridge:
+  ros__parameters:
+    # The robot bridge, started in place of the plant for a real robot (docs/robot.md). Every
+    # parameter but diagnostics_period is read-only: set them here or with -p at start-up.
+    scenario: cartpole            # scenario name or YAML path; its plant section describes the robot (read-only)
+    robot.state_topic: /joint_states   # the robot driver's sensor_msgs/JointState, any rate (joint_state_broadcaster)
+    robot.command_topic: /effort_controller/commands  # forward command controller: Float64MultiArray of the
+                                  # efforts of plant.actuated, in that order
+    command_timeout: 0.5          # s without effort_command before the bridge stops commanding; 0.0: never
+    stop_action: zero             # stop commanding = zero (zero effort every dt) | hold (send nothing: the robot's
+                                  # controller keeps its last command); on stale state, command timeout, reset
+    diagnostics_period: 1.0       # s between /diagnostics messages (counters, reset state, added latency)
+    #   stale_timeout: 0.2        # s: an older robot state is stale: no sample, stop commanding (2 dt, >= 0.1)
+    #   max_effort: [10.0]        # hard actuator limit per control, commands clamped to it (scenario
+                                  # plant.max_effort; a value here may only tighten it)
+    #   reset.mode: operator      # routine | operator (scenario plant.reset.mode)
+    #   reset.service: /robot/home   # routine: the robot's std_srvs/Trigger homing service (scenario plant.reset.service)
+    #   reset.settle_time: 1.0    # routine: s the state must stay within settle_tolerance (scenario)
+    #   reset.settle_tolerance: [0.01, 0.05]  # routine: largest change per state over settle_time, -1.0: not
+                                  # checked (scenario plant.reset.settle_tolerance)
+    #   reset.timeout: 60.0       # s for homing + settling, or for the operator's confirmation; 0.0: no limit (scenario)

@@ -25,7 +25,7 @@ from ros2_pilco.core.persistence import (ArtifactError, DirectoryLock, Journal, 
                                          save_artifact, save_dataset)
 from ros2_pilco.core.pilco import (PilcoSession, Verdict, fresh_starts_note, handover_index, judge_relearned,
                                     measurement_noise)
-from ros2_pilco.core.plants import make_plant, rollout_trial
+from ros2_pilco.core.plants import plant_from_settings, rollout_trial
 from ros2_pilco.core.policy import Policy
 from ros2_pilco.core.scenario import Scenario
 
@@ -43,7 +43,8 @@ class SimulatedSystem:
     def __init__(self, scn: Scenario, rng: np.random.Generator, schedule: Any = None) -> None:
         self.scn = scn
         self.rng = rng
-        self.plant = make_plant(scn.plant.name, **dict(scn.plant.params))
+        p = scn.plant
+        self.plant = plant_from_settings(p.model, dict(p.params), p.state_names, p.control_dim, p.name)
         self.noise, self.schedule = measurement_noise(scn)
         if schedule is not None:
             self.schedule = schedule

@@ -9,14 +9,26 @@ observations ``y_t = x_t + eps_t``. NumPy and SciPy only (run-time code).
 State conventions (angles measured anti-clockwise from hanging down):
 cart-pole [x, x_dot, theta_dot, theta]; second-order [x, x_dot];
 first-order [x]; pendulum [theta_dot, theta].
+
+A scenario names its model in ``plant.model`` (:func:`resolve_model`): a built-in name
+(``PLANTS``), the name of an entry point in the ``ros2_pilco.plants`` group of an installed
+package, ``package.module:Class`` (imported from the Python path) or ``path/to/file.py:Class``.
+A user's model is a frozen-dataclass subclass of :class:`Plant` whose fields are its
+parameters; the class-level names are optional (the scenario's state names fill them in).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import importlib
+import importlib.metadata
+import importlib.util
 import numbers
+import sys
 from dataclasses import dataclass
-from typing import Any, Callable, ClassVar, Optional
+from pathlib import Path
+from typing import Any, Callable, ClassVar, Optional, Sequence
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -175,16 +187,107 @@ PLANTS: dict[str, type[Plant]] = {
 }
 
 
+#: Entry-point group under which installed packages register their own simulated plants.
+ENTRY_POINT_GROUP = "ros2_pilco.plants"
+
+
+class _UnknownModel(Exception):
+    """No built-in plant or entry point of that name."""
+
+
+def _entry_points() -> dict[str, importlib.metadata.EntryPoint]:
+    return {ep.name: ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def _load_file(path: Path) -> Any:
+    """Import ``path`` (a .py file) as a module registered in ``sys.modules`` (dataclasses need it)."""
+    if not path.is_file():
+        raise ValueError(f"no such file {path}")
+    name = f"ros2_pilco_user_plant_{path.stem}_{hashlib.sha1(str(path).encode()).hexdigest()[:8]}"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[name]
+        raise
+    return module
+
+
+def resolve_model(model: str) -> type[Plant]:
+    """The :class:`Plant` subclass a scenario's ``plant.model`` names (ValueError if none)."""
+    try:
+        if ":" in model:
+            where, _, attr = model.rpartition(":")
+            module = _load_file(Path(where)) if where.endswith(".py") else importlib.import_module(where)
+            if not hasattr(module, attr):
+                raise ValueError(f"{where} has no {attr!r}")
+            cls = getattr(module, attr)
+        elif model in PLANTS:
+            cls = PLANTS[model]
+        else:
+            eps = _entry_points()
+            if model not in eps:
+                raise _UnknownModel(f"unknown plant {model!r}; built-in: {', '.join(sorted(PLANTS))}; entry "
+                                    f"points ({ENTRY_POINT_GROUP}): {', '.join(sorted(eps)) or 'none installed'}; "
+                                    "or give module:Class or file.py:Class")
+            cls = eps[model].load()
+    except _UnknownModel as exc:
+        raise ValueError(str(exc)) from None
+    except ValueError as exc:
+        raise ValueError(f"plant model {model!r}: {exc}") from None
+    except Exception as exc:  # noqa: BLE001 - an import error in the user's module, shown in one line
+        raise ValueError(f"plant model {model!r} could not be loaded: {type(exc).__name__}: {exc}") from None
+    if not (isinstance(cls, type) and issubclass(cls, Plant) and dataclasses.is_dataclass(cls)):
+        raise ValueError(f"plant model {model!r} must be a dataclass subclass of ros2_pilco.core.plants.Plant "
+                         f"(its fields the parameters, with derivatives(t, x, u)), got {cls!r}")
+    return cls
+
+
 def make_plant(name: str, **params: float) -> Plant:
-    """Build a plant by name (see ``PLANTS``); unknown names or parameters raise ValueError."""
-    if name not in PLANTS:
-        raise ValueError(f"unknown plant {name!r}; known plants: {sorted(PLANTS)}")
-    cls = PLANTS[name]
+    """Build a plant from a model name (see :func:`resolve_model`); unknown names or parameters raise ValueError."""
+    return _instantiate(resolve_model(name), name, params)
+
+
+def _instantiate(cls: type[Plant], label: str, params: dict[str, float]) -> Plant:
     allowed = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(params) - allowed)
     if unknown:
-        raise ValueError(f"unknown parameters {unknown} for plant {name!r}; allowed: {sorted(allowed)}")
-    return cls(**params)
+        raise ValueError(f"unknown parameters {unknown} for plant {label!r}; allowed: {sorted(allowed)}")
+    try:
+        return cls(**params)
+    except TypeError as exc:
+        raise ValueError(f"plant {label!r}: {exc}") from None
+
+
+def plant_from_settings(model: str | None, params: dict[str, float], state_names: Sequence[str],
+                        control_dim: int, plant_name: str = "") -> Plant:
+    """The simulated plant of a scenario's ``plant`` section (``model``, ``params``, D, F).
+
+    A model that declares its own state or control names must have the scenario's D and F;
+    one that declares none gets the scenario's names.
+    """
+    if model is None:
+        raise ValueError(f"plant {plant_name!r} is external (plant.model is null): it runs on a robot behind "
+                         "the bridge (ros2-pilco-bridge), not in simulation")
+    cls = resolve_model(model)
+    d, f = len(state_names), int(control_dim)
+    if cls.state_names and len(cls.state_names) != d:
+        raise ValueError(f"plant model {model!r} has {len(cls.state_names)} states {list(cls.state_names)}; "
+                         f"the scenario's plant.state_names has {d}")
+    if cls.control_names and len(cls.control_names) != f:
+        raise ValueError(f"plant model {model!r} takes {len(cls.control_names)} controls; the scenario's "
+                         f"plant.control_dim is {f}")
+    if not (cls.name and cls.state_names and cls.control_names):
+        names = {"name": cls.name or plant_name or model, "state_names": tuple(cls.state_names or state_names),
+                 "control_names": tuple(cls.control_names or (f"u{k}" for k in range(f))),
+                 "__module__": cls.__module__, "__qualname__": cls.__qualname__, "__doc__": cls.__doc__}
+        cls = type(cls.__name__, (cls,), names)
+    return _instantiate(cls, model, dict(params))
 
 
 def _as_vector(v: Any, n: int, what: str) -> np.ndarray:

@@ -38,15 +38,110 @@ _NOISE_PARAMS = {"gaussian": (), "skew_normal": ("alpha",), "student_t": ("nu",)
 _ALIASES = {"trials": "learning.max_trials", "iterations": "learning.max_trials"}
 
 
+#: ``plant.model``: a built-in or entry-point name, or ``module:Class`` / ``path/file.py:Class``.
+_MODEL = re.compile(r"^(?:[A-Za-z_][A-Za-z0-9_\-]*|[^:\s][^:]*:[A-Za-z_][A-Za-z0-9_]*)$")
+RESET_MODES = ("simulated", "routine", "operator")
+
+
+@dataclass(frozen=True)
+class JointSettings:
+    """One joint of the plant's ``sensor_msgs/JointState``: which state is its position and
+    which its velocity (``null``: the state has no velocity for this joint)."""
+
+    name: str
+    position: str
+    velocity: str | None = None
+
+    def __post_init__(self) -> None:
+        check(bool(self.name), "name", "must not be empty")
+
+
+@dataclass(frozen=True)
+class ResetSettings:
+    """How a new episode starts: ``simulated`` (the plant node draws x0 ~ N(mu0, Sigma0),
+    Eq. 3-3), ``routine`` (the bridge calls the robot's ``std_srvs/Trigger`` homing
+    ``service``, then waits until every checked state stays within ``settle_tolerance`` for
+    ``settle_time`` s) or ``operator`` (the bridge waits until a person confirms)."""
+
+    mode: Literal["simulated", "routine", "operator"] = "simulated"
+    service: str = ""
+    settle_time: float = 1.0
+    settle_tolerance: tuple[float | None, ...] = ()  # per state; null: not checked
+    timeout: float = 0.0  # s for the homing answer and the settling (routine, default 60) or for the
+    # operator's confirmation (operator, default 0); 0: no limit
+
+    @staticmethod
+    def _prepare(raw: dict[str, Any]) -> dict[str, Any]:
+        if "timeout" not in raw and raw.get("mode") == "routine":
+            raw["timeout"] = 60.0
+        return raw
+
+    def __post_init__(self) -> None:
+        check(self.settle_time > 0, "settle_time", "must be > 0")
+        check(self.timeout >= 0, "timeout", "must be >= 0 (0: no limit)")
+        for i, tol in enumerate(self.settle_tolerance):
+            check(tol is None or tol > 0, f"settle_tolerance[{i}]", "must be > 0 or null (not checked)")
+        if self.mode == "routine":
+            check(bool(self.service), "service", "is required for reset mode routine (the robot's "
+                  "std_srvs/Trigger homing service)")
+            check(any(t is not None for t in self.settle_tolerance), "settle_tolerance",
+                  "is required for reset mode routine: per state, the largest change over settle_time "
+                  "that counts as at rest (null: not checked)")
+        else:
+            check(not self.service, "service", "is only used by reset mode routine")
+
+
 @dataclass(frozen=True)
 class PlantSettings:
-    """Plant name and physical parameters; ``state_names``: [D], ``angle_idx``: angle states."""
+    """The plant as the learning graph sees it: states, joints, actuators, limits, reset.
+
+    ``state_names``: [D]; ``angle_idx``: angle states; ``joints``: where each joint's
+    position / velocity sits in the state; ``actuated``: the joint each of the F controls
+    drives; ``max_effort``: the hard actuator limit per control, |u_k| <= max_effort[k].
+    ``model``: the simulation (an ODE, ``core.plants``) if there is one: a built-in name, a
+    ``ros2_pilco.plants`` entry point, ``module:Class`` or ``file.py:Class``; ``null`` for an
+    external plant (a robot behind the bridge). ``params``: the model's physical parameters.
+    """
 
     name: str
     state_names: tuple[str, ...]
     control_dim: int = 1
     angle_idx: tuple[int, ...] = ()
+    model: str | None = None
     params: Mapping[str, float] = field(default_factory=frozen_mapping)
+    joints: tuple[JointSettings, ...] = ()
+    actuated: tuple[str, ...] = ()
+    max_effort: tuple[float, ...] = ()
+    reset: ResetSettings = field(default_factory=ResetSettings)
+
+    @staticmethod
+    def _prepare(raw: dict[str, Any]) -> dict[str, Any]:
+        """Shorthands: a plant named after a built-in model without ``model`` and ``joints``
+        is that model; a built-in model's joints default to its own; ``actuated`` defaults
+        to the first ``control_dim`` joints; ``reset.mode`` to simulated with a model, else
+        operator."""
+        from ros2_pilco.core.plants import PLANTS
+
+        if _names_builtin_model(raw):
+            raw["model"] = raw["name"]
+        model = raw.get("model")
+        if "joints" not in raw and isinstance(model, str) and model in PLANTS:
+            cls = PLANTS[model]
+            states = raw.get("state_names")
+            check(isinstance(states, (list, tuple)) and len(states) == len(cls.state_names), "joints",
+                  f"is required: state_names do not match the {model} model's {list(cls.state_names)}")
+            raw["joints"] = [{"name": j, "position": states[p], "velocity": None if v is None else states[v]}
+                             for j, p, v in zip(cls.joint_names, cls.joint_position_idx, cls.joint_velocity_idx)]
+        joints = raw.get("joints")
+        if "actuated" not in raw and isinstance(joints, (list, tuple)):
+            f = raw.get("control_dim", 1)
+            names = [j.get("name") for j in joints if isinstance(j, Mapping)]
+            if isinstance(f, int) and len(names) == len(joints) >= f:
+                raw["actuated"] = names[:f]
+        reset = raw.get("reset")
+        if reset is None or (isinstance(reset, Mapping) and "mode" not in reset):
+            raw["reset"] = dict(reset or {}, mode="simulated" if model is not None else "operator")
+        return raw
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "params", frozen_mapping(self.params))
@@ -58,10 +153,56 @@ class PlantSettings:
         for i, a in enumerate(self.angle_idx):
             check(0 <= a < d, f"angle_idx[{i}]", f"must be a state index in [0, {d - 1}]")
         check(len(set(self.angle_idx)) == len(self.angle_idx), "angle_idx", "must be unique")
+        check(self.model is None or bool(_MODEL.match(self.model)), "model",
+              f"must be a model name, module:Class or file.py:Class, got {self.model!r}")
+        self._check_joints()
+        f = self.control_dim
+        check(len(self.actuated) == f, "actuated", f"must name {f} joint(s), one per control")
+        names = [j.name for j in self.joints]
+        for i, a in enumerate(self.actuated):
+            check(a in names, f"actuated[{i}]", f"must be a joint name ({', '.join(names)}), got {a!r}")
+        check(len(set(self.actuated)) == len(self.actuated), "actuated", "must be unique")
+        check(len(self.max_effort) == f, "max_effort",
+              f"must give {f} limit(s), one per control: the actuators' hard limit |u_k| <= max_effort[k]")
+        for i, m in enumerate(self.max_effort):
+            check(m > 0, f"max_effort[{i}]", "must be > 0")
+        r = self.reset
+        check(r.mode != "simulated" or self.model is not None, "reset.mode",
+              "simulated needs plant.model (the plant node draws x0 from initial_state); a robot resets "
+              "with routine or operator")
+        check(not r.settle_tolerance or len(r.settle_tolerance) == d, "reset.settle_tolerance",
+              f"must have {d} entries (one per state)")
+
+    def _check_joints(self) -> None:
+        check(len(self.joints) >= 1, "joints", "must list the plant's joints (name, position, velocity)"
+              + ("" if self.model is not None else " for an external plant (no plant.model)"))
+        names = [j.name for j in self.joints]
+        check(len(set(names)) == len(names), "joints", f"names must be unique, got {names}")
+        states = ", ".join(self.state_names)
+        used: list[str] = []
+        for i, j in enumerate(self.joints):
+            check(j.position in self.state_names, f"joints[{i}].position", f"must name a state ({states}), "
+                  f"got {j.position!r}")
+            check(j.velocity is None or j.velocity in self.state_names, f"joints[{i}].velocity",
+                  f"must name a state ({states}) or be null, got {j.velocity!r}")
+            used += [j.position] + ([j.velocity] if j.velocity is not None else [])
+        dup = sorted({s for s in used if used.count(s) > 1})
+        check(not dup, "joints", f"use the state(s) {', '.join(dup)} more than once")
+        missing = [s for s in self.state_names if s not in used]
+        check(not missing, "joints", f"must place every state; {', '.join(missing)} belong(s) to no joint")
+        with_v = [j.velocity is not None for j in self.joints]
+        check(all(with_v) or not any(with_v), "joints",
+              "either every joint or no joint has a velocity state (sensor_msgs/JointState carries both or "
+              "neither)")
 
     @property
     def state_dim(self) -> int:
         return len(self.state_names)
+
+    @property
+    def external(self) -> bool:
+        """No simulation model: the plant is a robot behind the bridge."""
+        return self.model is None
 
 
 @dataclass(frozen=True)
@@ -345,6 +486,12 @@ class Scenario:
 
     @staticmethod
     def _prepare(raw: dict[str, Any]) -> dict[str, Any]:
+        plant, ctrl = raw.get("plant"), raw.get("controller")
+        if isinstance(plant, Mapping) and "max_effort" not in plant and isinstance(ctrl, Mapping) \
+                and (plant.get("model") is not None or _names_builtin_model(plant)) \
+                and isinstance(plant.get("control_dim", 1), int):
+            # a simulated actuator's limit defaults to the policy's saturation (controller.u_max)
+            raw["plant"] = dict(plant, max_effort=[ctrl.get("u_max")] * plant.get("control_dim", 1))
         if "trial_duration" not in raw:
             return raw
         check("horizon" not in raw, "trial_duration", "and horizon are exclusive; give one")
@@ -362,6 +509,9 @@ class Scenario:
         check(self.dt > 0, "dt", "must be > 0")
         check(self.horizon >= 1, "horizon", "must be >= 1")
         check(self.seed >= 0, "seed", "must be >= 0")
+        for k, m in enumerate(self.plant.max_effort):
+            check(self.controller.u_max <= m, "controller.u_max", f"({self.controller.u_max:g}) exceeds "
+                  f"plant.max_effort[{k}] ({m:g}): the policy's saturation must stay within the actuator limit")
         d = self.plant.state_dim
         check(len(self.initial_state.mean) == d, "initial_state.mean", f"must have {d} entries")
         check(len(self.initial_state.cov) == d, "initial_state.cov", f"must be {d}x{d}")
@@ -434,6 +584,28 @@ class Scenario:
         return Scenario.from_dict(raw, source=f"{base} (overrides)")
 
 
+def _model_path_from(data: dict[str, Any], base_dir: Path) -> dict[str, Any]:
+    """A ``plant.model`` of the form ``file.py:Class`` with a relative path is taken from the
+    directory of the scenario file that names it (absolute in the loaded scenario)."""
+    plant = data.get("plant")
+    model = plant.get("model") if isinstance(plant, dict) else None
+    if not isinstance(model, str) or ":" not in model:
+        return data
+    where, _, cls = model.rpartition(":")
+    if not where.endswith(".py") or Path(where).is_absolute():
+        return data
+    return dict(data, plant=dict(plant, model=f"{(base_dir / where).resolve()}:{cls}"))
+
+
+def _names_builtin_model(plant: Mapping[str, Any]) -> bool:
+    """A ``plant`` section without ``model`` and ``joints`` whose name is a built-in model is
+    that model (the short form for the built-in plants)."""
+    from ros2_pilco.core.plants import PLANTS
+
+    name = plant.get("name")
+    return "model" not in plant and "joints" not in plant and isinstance(name, str) and name in PLANTS
+
+
 def _merge(old: Any, new: Any) -> Any:
     """Deep-merge mapping ``new`` into mapping ``old``; anything else replaces ``old``."""
     if isinstance(old, dict) and isinstance(new, Mapping):
@@ -497,6 +669,8 @@ def _read_scenario(name_or_path: str | Path, *, seen: tuple[str, ...],
     except yaml.YAMLError as e:
         raise ValueError(f"{source}: not valid YAML ({e})") from None
     data = {} if data is None else data
+    if isinstance(data, dict) and base_dir is not None:
+        data = _model_path_from(data, base_dir)
     if not isinstance(data, dict) or "extends" not in data:
         return source, data
     data = dict(data)

@@ -1,13 +1,19 @@
 """Controller node: one saturated command on ``effort_command`` for every ``joint_states`` sample.
 
-Modes (parameter ``mode``, changeable at run time): ``zero``; ``random``, u ~ U(-u_max,
-u_max) from a seeded generator (Algorithm 3.1, step 1); ``policy``, u = S(pi(features(y)))
-(Eqs. (3-53), (4-11)) with the last valid policy received on ``policy`` (transient local, so
-a late joiner gets the current one). NumPy only: this node never imports JAX (reported as
-``jax_loaded`` in its diagnostics).
+Modes (parameter ``mode``, changeable at run time): ``zero``; ``random``, u_k ~ U(-a_k, a_k)
+with a_k = min(u_max, max_effort[k]) from a seeded generator (Algorithm 3.1, step 1);
+``policy``, u = S(pi(features(y))) (Eqs. (3-53), (4-11)) with the last valid policy received
+on ``policy`` (transient local, so a late joiner gets the current one). NumPy only: this node
+never imports JAX (reported as ``jax_loaded`` in its diagnostics).
 
-A policy with the wrong dimensions or non-finite values is rejected and the last good one
-is kept; a malformed or non-finite state gets a zero command. Both are counted and logged.
+Hard actuator limit (``core.limits``): ``max_effort`` is fixed at start-up (the scenario's
+``plant.max_effort``, or a tighter start-up parameter; read-only). Every command is clamped
+to it, and a policy whose saturation ``u_max`` exceeds it is rejected, so no message and no
+parameter change can raise what this node commands.
+
+A policy with the wrong dimensions, non-finite values, a ``u_max`` above the limit or more
+numbers than the size cap is rejected and the last good one is kept; a malformed or
+non-finite state gets a zero command. All are counted and logged.
 Decision latency (middleware receive -> command published, and callback entry -> published)
 is measured per step and reported on ``/diagnostics`` and in a periodic log line.
 """
@@ -25,7 +31,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from ros2_pilco.nodes import conversions as conv
-from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare, declare_scenario
+from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare, declare_max_effort, declare_scenario
 from ros2_pilco.nodes.runtime import run_node
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
 
@@ -44,12 +50,15 @@ class ControllerNode(Node):
     def __init__(self) -> None:
         super().__init__("controller")
         scn = declare_scenario(self)
-        self.jm = conv.JointMap.for_plant(scn.plant.name, scn.control_dim)
+        self.jm = conv.JointMap.for_scenario(scn)
         self.angle_idx = tuple(scn.angle_idx)
+        self.limit = declare_max_effort(self, scn)
+        top = float(self.limit.max_effort.max())
         self.specs = [
-            ParamSpec("mode", "zero", "zero | random (uniform in +-u_max) | policy", choices=MODES),
-            ParamSpec("u_max", float(scn.controller.u_max), "amplitude of random commands (policy mode uses "
-                      "the policy's own u_max)", 1e-9, 1e6),
+            ParamSpec("mode", "zero", "zero | random (uniform in +-min(u_max, max_effort)) | policy", choices=MODES),
+            ParamSpec("u_max", min(float(scn.controller.u_max), top), "amplitude of random commands, at most "
+                      "max_effort per control (policy mode uses the policy's own u_max, refused above max_effort)",
+                      1e-9, top),
             ParamSpec("seed", int(scn.seed), "seed of the random-mode generator", 0, 2**31 - 1, read_only=True),
             ParamSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages", 0.05, 3600.0),
             ParamSpec("latency_log_period", 10.0, "seconds between latency log lines (0: never)", 0.0, 3600.0),
@@ -59,7 +68,7 @@ class ControllerNode(Node):
         self.rng = np.random.default_rng(v["seed"])
         self.policy = None
         self.counts = {"steps": 0, "rejected_states": 0, "policies_accepted": 0, "policies_rejected": 0,
-                       "policy_mode_without_policy": 0}
+                       "policy_mode_without_policy": 0, "clamped_commands": 0}
         self.last_error = ""
         self.logged_steps = 0
         self.lat_recv: deque = deque(maxlen=1000)
@@ -73,7 +82,7 @@ class ControllerNode(Node):
         self.log_timer = None
         self._apply(v, {"latency_log_period"})
         self.get_logger().info(f"controller for {scn.plant.name}: mode={v['mode']}, u_max={v['u_max']}, "
-                               f"jax loaded: {'jax' in sys.modules}")
+                               f"actuator limit max_effort={self.limit.as_list()}, jax loaded: {'jax' in sys.modules}")
 
     def _apply(self, v: Values, changed: set[str]) -> None:
         if "diagnostics_period" in changed:
@@ -92,8 +101,8 @@ class ControllerNode(Node):
     def _decide(self, y: np.ndarray) -> np.ndarray:
         mode = self.params.values["mode"]
         if mode == "random":
-            u_max = self.params.values["u_max"]
-            return self.rng.uniform(-u_max, u_max, size=self.jm.control_dim)
+            a = self.limit.amplitude(self.params.values["u_max"])
+            return self.rng.uniform(-a, a, size=self.jm.control_dim)
         if mode == "policy":
             if self.policy is None:
                 self.counts["policy_mode_without_policy"] += 1
@@ -116,6 +125,11 @@ class ControllerNode(Node):
             self.get_logger().warning(f"rejected state #{self.counts['rejected_states']} (zero command): {e}",
                                       throttle_duration_sec=2.0)
             u = np.zeros(self.jm.control_dim)
+        u, clamped = self.limit.clamp(u)
+        if clamped:
+            self.counts["clamped_commands"] += 1
+            self.get_logger().warning(f"command clamped to the actuator limit max_effort {self.limit.as_list()} "
+                                      f"(#{self.counts['clamped_commands']})", throttle_duration_sec=5.0)
         self.pub_cmd.publish(conv.command_msg(u))
         t1 = time.perf_counter()
         self.counts["steps"] += 1
@@ -127,6 +141,9 @@ class ControllerNode(Node):
     # ---------------------------------------------------------------- policy
     def _on_policy(self, msg: PolicyMsg) -> None:
         try:
+            too_high = self.limit.admits(msg.u_max)  # before anything of the message is converted
+            if too_high is not None:
+                raise conv.ConversionError(too_high)
             info = conv.policy_from_msg(msg, self.jm.state_dim, self.jm.control_dim, self.angle_idx)
             probe = np.asarray(info.policy.action(np.zeros(self.jm.state_dim)), dtype=float)
             if not np.all(np.isfinite(probe)):
@@ -148,6 +165,7 @@ class ControllerNode(Node):
     def _publish_diagnostics(self) -> None:
         recv, cb = _stats_ms(self.lat_recv), _stats_ms(self.lat_cb)
         values = {"mode": self.params.values["mode"],
+                  "max_effort": self.limit.as_list(),
                   "policy_session": -1 if self.policy is None else self.policy.session,
                   "policy_trial": -1 if self.policy is None else self.policy.trial,
                   **self.counts,

@@ -7,7 +7,7 @@ problem; nodes catch it, count the rejection and log it, so bad input never cras
 Conventions (also documented in the README):
 
 * ``joint_states`` / ``ground_truth`` (``sensor_msgs/JointState``): one entry per joint of
-  the plant (:class:`JointMap`, from ``core.plants``), ``position``/``velocity`` from the
+  the plant (:class:`JointMap`, from the scenario's ``plant.joints``), ``position``/``velocity`` from the
   state vector, ``header.stamp`` = simulated time of the sample, an exact multiple of
   ``dt`` (so the sample index is ``stamp / dt``; the plant also publishes it, see
   :func:`sample_index_msg`). ``effort`` holds the command actually applied over the step
@@ -15,15 +15,20 @@ Conventions (also documented in the README):
   unactuated joints. An empty ``effort`` marks the first sample of an episode (after a
   reset), where no transition ends.
 * ``effort_command`` (``std_msgs/Float64MultiArray``, the ros2_control forward-command
-  convention): ``data`` = the F control values, no layout needed.
+  convention): ``data`` = the F control values, no layout needed. The bridge forwards the
+  same message to the robot's command topic.
 * ``policy`` / ``model``: ``ros2_pilco_msgs/Policy`` and ``GPModel``, arrays as
-  ``NamedArray`` (row-major) in the persistence format (``core.persistence``).
+  ``NamedArray`` (row-major) in the persistence format (``core.persistence``), at most
+  ``MAX_NAMED_ARRAYS`` arrays and ``MAX_POLICY_VALUES`` / ``MAX_MODEL_VALUES`` numbers
+  (checked before anything is copied).
+* ``plant/reset`` (``ros2_pilco_msgs/ResetEpisode``): the new episode's number, first
+  sample index and stamp, measured initial state and whether it is in the initial
+  distribution (:func:`fill_reset_response`, :func:`episode_from_response`).
 """
 
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -38,10 +43,10 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt64MultiArra
 from ros2_pilco.core.features import StateLayout
 from ros2_pilco.core.gp import GPPosterior, check_posterior
 from ros2_pilco.core.persistence import FORMAT_VERSION
-from ros2_pilco.core.plants import PLANTS
 from ros2_pilco.core.policy import Policy
 from ros2_pilco_msgs.msg import GPModel, NamedArray
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
+from ros2_pilco_msgs.srv import ResetEpisode
 
 # ------------------------------------------------------------------------------ QoS
 #: Measured-state and command streams: reliable (lockstep must not lose a command), depth 10.
@@ -60,8 +65,27 @@ STATUS_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=R
 #: ``learner/recorded``: only the newest acknowledgement matters.
 ACK_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)
+#: The bridge's reader of the robot's JointState: best effort matches both a reliable driver
+#: (ros2_control's joint_state_broadcaster) and a best-effort (sensor-data) one; only the
+#: newest sample matters.
+ROBOT_STATE_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT,
+                             durability=DurabilityPolicy.VOLATILE)
+#: The bridge's writer of the robot's commands: reliable, which both reliable and best-effort
+#: readers (a forward command controller) accept.
+ROBOT_COMMAND_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.VOLATILE)
 
 MODEL_ARRAYS = ("X", "beta", "log_ell", "log_sf", "log_sn")
+#: Size caps of incoming Policy / GPModel messages, checked before any array is copied or
+#: reshaped. A policy has at most ``MAX_POLICY_BASIS`` basis functions (an RBF or GP
+#: controller's precomputed posterior is [n, n]: 32 MB at the cap) and ``MAX_POLICY_VALUES``
+#: numbers; a model (mean prediction only, linear in its points) ``MAX_MODEL_VALUES``, e.g.
+#: 10^5 points with 16 inputs.
+MAX_NAMED_ARRAYS = 16
+MAX_ARRAY_RANK = 4
+MAX_POLICY_BASIS = 2000
+MAX_POLICY_VALUES = 200_000
+MAX_MODEL_VALUES = 2_000_000
 
 
 class ConversionError(ValueError):
@@ -119,14 +143,14 @@ class JointMap:
             raise ValueError("either every joint or no joint has a velocity state")
 
     @classmethod
-    def for_plant(cls, plant_name: str, control_dim: int | None = None) -> JointMap:
-        """The joint layout of a ``core.plants`` plant."""
-        if plant_name not in PLANTS:
-            raise ValueError(f"unknown plant {plant_name!r}; known plants: {sorted(PLANTS)}")
-        p = PLANTS[plant_name]
-        f = len(p.control_names) if control_dim is None else int(control_dim)
-        return cls(tuple(p.joint_names), tuple(p.joint_position_idx), tuple(p.joint_velocity_idx),
-                   len(p.state_names), f, tuple(range(f)))
+    def for_scenario(cls, scn: Any) -> JointMap:
+        """The joint layout of a scenario's ``plant`` (``joints``, ``actuated``, state names)."""
+        p = scn.plant
+        idx = {n: i for i, n in enumerate(p.state_names)}
+        names = tuple(j.name for j in p.joints)
+        return cls(names, tuple(idx[j.position] for j in p.joints),
+                   tuple(None if j.velocity is None else idx[j.velocity] for j in p.joints),
+                   len(p.state_names), int(p.control_dim), tuple(names.index(a) for a in p.actuated))
 
     @property
     def has_velocity(self) -> bool:
@@ -206,6 +230,37 @@ def sample_from_joint_state(jm: JointMap, msg: JointState) -> Sample:
     return Sample(ns_from_stamp(msg.header.stamp), x, u)
 
 
+def state_from_robot(jm: JointMap, msg: JointState) -> np.ndarray:
+    """The state [D] in a robot driver's JointState: the plant's joints picked by name (any
+    order, other joints ignored; effort, stamp and frame are not used).
+
+    Raises ConversionError for a missing or duplicate joint, short arrays or non-finite values.
+    """
+    names = list(msg.name)
+    where: dict[str, int] = {}
+    for i, n in enumerate(names):
+        if n in where and n in jm.joint_names:
+            raise ConversionError(f"joint {n!r} given twice")
+        where.setdefault(n, i)
+    missing = [j for j in jm.joint_names if j not in where]
+    if missing:
+        raise ConversionError(f"joint state lacks the plant's joint(s) {missing} (it has {names})")
+    n = len(names)
+    if len(msg.position) != n:
+        raise ConversionError(f"position has {len(msg.position)} entries for {n} joints")
+    if jm.has_velocity and len(msg.velocity) != n:
+        raise ConversionError(f"velocity has {len(msg.velocity)} entries for {n} joints (the plant needs velocities)")
+    x = np.empty(jm.state_dim)
+    for j, name in enumerate(jm.joint_names):
+        x[jm.position_idx[j]] = msg.position[where[name]]
+        vi = jm.velocity_idx[j]
+        if vi is not None:
+            x[vi] = msg.velocity[where[name]]
+    if not np.all(np.isfinite(x)):
+        raise ConversionError(f"state contains NaN or inf: {x.tolist()}")
+    return x
+
+
 def _uint64_msg(label: str, values: Sequence[int]) -> UInt64MultiArray:
     """A 1-D UInt64MultiArray whose one dimension is labelled with the comma-joined field names."""
     msg = UInt64MultiArray()
@@ -262,7 +317,22 @@ def named_arrays(arrays: Mapping[str, Any]) -> list[NamedArray]:
     return out
 
 
-def arrays_from_named(items: Sequence[NamedArray], what: str) -> dict[str, np.ndarray]:
+def check_sizes(items: Sequence[NamedArray], what: str, max_values: int) -> None:
+    """Refuse more than ``MAX_NAMED_ARRAYS`` arrays, a rank above ``MAX_ARRAY_RANK`` or more than
+    ``max_values`` numbers in all, from the lengths alone (nothing is copied)."""
+    if len(items) > MAX_NAMED_ARRAYS:
+        raise ConversionError(f"{what}: {len(items)} arrays, at most {MAX_NAMED_ARRAYS} are accepted")
+    total = 0
+    for it in items:
+        if len(it.shape) > MAX_ARRAY_RANK:
+            raise ConversionError(f"{what}: array {it.name!r} has rank {len(it.shape)}, at most {MAX_ARRAY_RANK}")
+        total += len(it.data)
+        if total > max_values:
+            raise ConversionError(f"{what}: more than {max_values} numbers (size cap of this message type)")
+
+
+def arrays_from_named(items: Sequence[NamedArray], what: str, max_values: int = MAX_MODEL_VALUES) -> dict[str, np.ndarray]:
+    check_sizes(items, what, max_values)
     out: dict[str, np.ndarray] = {}
     for it in items:
         shape = tuple(int(s) for s in it.shape)
@@ -319,7 +389,13 @@ def policy_from_msg(msg: PolicyMsg, state_dim: int, action_dim: int,
                     angle_idx: Sequence[int] | None = None) -> PolicyInfo:
     """ros2_pilco_msgs/Policy -> core Policy, checked against the plant's D, F and angles."""
     _check_header(msg, "policy", state_dim, action_dim, angle_idx)
-    arrays = arrays_from_named(msg.arrays, "policy")
+    if len(msg.u_max) != action_dim:
+        raise ConversionError(f"policy u_max has {len(msg.u_max)} entries for F={action_dim}")
+    check_sizes(msg.arrays, "policy", MAX_POLICY_VALUES)
+    rows = max((int(it.shape[0]) for it in msg.arrays if len(it.shape) == 2), default=0)
+    if rows > MAX_POLICY_BASIS:
+        raise ConversionError(f"policy: {rows} basis functions, at most {MAX_POLICY_BASIS} are accepted")
+    arrays = arrays_from_named(msg.arrays, "policy", MAX_POLICY_VALUES)
     meta = {"controller_type": msg.controller_type, "state_dim": int(msg.state_dim),
             "angle_idx": list(msg.angle_indices), "u_max": list(msg.u_max), "sigma_pi": float(msg.sigma_pi)}
     try:
@@ -363,7 +439,7 @@ def model_from_msg(msg: GPModel, state_dim: int, action_dim: int,
                    angle_idx: Sequence[int] | None = None) -> ModelInfo:
     """ros2_pilco_msgs/GPModel -> :class:`ModelInfo`; shapes checked against D, F, angles."""
     _check_header(msg, "model", state_dim, action_dim, angle_idx)
-    a = arrays_from_named(msg.arrays, "model")
+    a = arrays_from_named(msg.arrays, "model", MAX_MODEL_VALUES)
     missing = [k for k in MODEL_ARRAYS if k not in a]
     if missing:
         raise ConversionError(f"model lacks arrays {missing}")
@@ -380,21 +456,32 @@ def model_from_msg(msg: GPModel, state_dim: int, action_dim: int,
 
 
 # ------------------------------------------------------------------------------ reset
-_RESET_RE = re.compile(r"episode=(\d+) sample=(\d+) stamp_ns=(\d+)")
-
-
 def reset_message(episode: int, index: int, stamp_ns: int, x0: np.ndarray) -> str:
-    """The ``plant/reset`` (std_srvs/Trigger) answer; machine-readable prefix, see parse_reset_message."""
-    return (f"episode={int(episode)} sample={int(index)} stamp_ns={int(stamp_ns)} "
-            f"x0={np.array2string(np.asarray(x0), precision=4, separator=',')}")
+    """The human-readable text of a reset answer (``ResetEpisode.Response.message``)."""
+    return (f"episode {int(episode)} starts at sample {int(index)} ({int(stamp_ns) * 1e-9:.3f} s), "
+            f"y0={np.array2string(np.asarray(x0), precision=4, separator=',')}")
 
 
-def parse_reset_message(text: str) -> tuple[int, int, int]:
-    """(episode, first sample index, first sample stamp in ns) from a reset answer."""
-    m = _RESET_RE.search(text)
-    if m is None:
-        raise ConversionError(f"not a plant reset answer: {text!r}")
-    return int(m.group(1)), int(m.group(2)), int(m.group(3))
+def fill_reset_response(resp: ResetEpisode.Response, episode: int, index: int, stamp_ns: int, y0: np.ndarray,
+                        within: bool, distance: float, message: str = "") -> ResetEpisode.Response:
+    """A successful ResetEpisode answer naming the episode's first sample."""
+    resp.success = True
+    resp.episode, resp.first_sample = int(episode), int(index)
+    resp.first_stamp = stamp_from_ns(stamp_ns)
+    resp.initial_state = [float(v) for v in np.asarray(y0, dtype=float)]
+    resp.initial_state_in_distribution = bool(within)
+    resp.initial_state_distance = float(distance)
+    resp.message = message or reset_message(episode, index, stamp_ns, y0)
+    return resp
+
+
+def episode_from_response(resp: ResetEpisode.Response, dt_ns_: int) -> tuple[int, int, int]:
+    """(episode, first sample index, first sample stamp in ns) of a successful reset answer;
+    ConversionError if the stamp is not the index times dt."""
+    stamp = ns_from_stamp(resp.first_stamp)
+    if stamp != int(resp.first_sample) * int(dt_ns_):
+        raise ConversionError(f"reset answer: first stamp {stamp} ns is not sample {resp.first_sample} x dt")
+    return int(resp.episode), int(resp.first_sample), stamp
 
 
 # ------------------------------------------------------------------------------ diagnostics

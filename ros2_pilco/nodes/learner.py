@@ -45,7 +45,6 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64MultiArray
-from std_srvs.srv import Trigger
 
 from ros2_pilco.core import residuals
 from ros2_pilco.core.dataset import Dataset
@@ -63,7 +62,7 @@ from ros2_pilco.nodes.params import ParameterError, ParamSpec, ParamWatcher, dec
 from ros2_pilco.nodes.runtime import run_node
 from ros2_pilco_msgs.msg import GPModel, LearnerStatus
 from ros2_pilco_msgs.msg import Policy as PolicyMsg
-from ros2_pilco_msgs.srv import Retrain
+from ros2_pilco_msgs.srv import ResetEpisode, Retrain
 
 EARLIER = "earlier"  # kind of the earlier sessions' trials in a keep_data session (data only)
 CONTROLLER_MODE = {"random": "random", "warm_start": "policy", "policy": "policy", "confirm": "policy",
@@ -183,7 +182,7 @@ class LearnerNode(Node):
         super().__init__("learner")
         self.scn: Scenario = declare_scenario(self)
         scn = self.scn
-        self.jm = conv.JointMap.for_plant(scn.plant.name, scn.control_dim)
+        self.jm = conv.JointMap.for_scenario(scn)
         self.dt_ns = conv.dt_ns(scn.dt)
         ln = scn.learning
         self.specs = [
@@ -208,7 +207,9 @@ class LearnerNode(Node):
                       2**31 - 1, read_only=True),
             ParamSpec("variance_trial_duration", float(scn.apilco.variance_trial_duration), "seconds of zero "
                       "input of a variance trial (Eq. 7-5)", 0.0, 36000.0),
-            ParamSpec("plant_reset_service", "plant/reset", "Trigger service that resets the plant"),
+            ParamSpec("plant_reset_service", "plant/reset", "ResetEpisode service of the plant or robot bridge"),
+            ParamSpec("reset_timeout", 0.0, "seconds to wait for a new episode (0: while the reset service is "
+                      "there; a homing routine or an operator may take minutes)", 0.0, 1e6),
             ParamSpec("controller_node", "controller", "node whose 'mode' parameter is set for each trial"),
             ParamSpec("service_timeout", 10.0, "seconds to wait for a service or parameter answer", 0.1, 3600.0),
             ParamSpec("trial_timeout", 0.0, "wall seconds allowed per trial (0: 3 H dt + 30)", 0.0, 1e6),
@@ -267,7 +268,7 @@ class LearnerNode(Node):
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, conv.STATUS_QOS,
                                  callback_group=misc)
         self.create_service(Retrain, "~/retrain", self._on_retrain, callback_group=srv)
-        self.reset_client = self.create_client(Trigger, v["plant_reset_service"], callback_group=srv)
+        self.reset_client = self.create_client(ResetEpisode, v["plant_reset_service"], callback_group=srv)
         self.ctrl_params = AsyncParameterClient(self, v["controller_node"], callback_group=srv)
         name = v["controller_node"]
         self.controller_fqn = name if name.startswith("/") else \
@@ -697,13 +698,51 @@ class LearnerNode(Node):
             self.get_logger().warning(f"could not set the controller to {mode}")
 
     def _reset_plant(self) -> tuple[int, int, int]:
-        self._wait(self.reset_client.service_is_ready, self.params.values["service_timeout"],
-                   f"service {self.reset_client.srv_name}")
-        res = self._call(self.reset_client.call_async(Trigger.Request()), "plant reset")
+        """Ask the plant (or the robot bridge) for a new episode: (episode, first sample, its stamp in ns).
+
+        A reset that takes longer than a second (a homing routine, an operator) shows as phase
+        ``waiting_for_reset``; it may take up to ``reset_timeout`` s (0: as long as the reset
+        service is there).
+        """
+        v = self.params.values
+        client = self.reset_client
+        self._wait(client.service_is_ready, v["service_timeout"], f"service {client.srv_name}")
+        reason = f"session {self.session} trial {self.trial} ({self.phase})"
+        future = client.call_async(ResetEpisode.Request(reason=reason))
+        timeout = float(v["reset_timeout"])
+        start, phase, message = time.monotonic(), self.phase, self.message
+        try:
+            while not future.done():
+                self._check_stop()
+                waited = time.monotonic() - start
+                if timeout and waited > timeout:
+                    raise TrialFailed(f"no new episode within reset_timeout {timeout:g} s")
+                if not client.service_is_ready():
+                    raise TrialFailed(f"the reset service {client.srv_name} went away during the reset")
+                if waited > 1.0 and self.phase != "waiting_for_reset":
+                    how = self.scn.plant.reset.mode
+                    self.message = f"waiting for {client.srv_name} to start an episode ({how} reset" + (
+                        ": confirm with `ros2-pilco confirm-reset` once the plant is in its initial state)"
+                        if how == "operator" else ")")
+                    self._set_phase("waiting_for_reset")
+                    self.get_logger().info(self.message)
+                self.stop.wait(0.01)
+        finally:
+            if self.phase == "waiting_for_reset":
+                self.message = message
+                self._set_phase(phase)
+        try:
+            res = future.result()
+        except Exception as e:  # noqa: BLE001
+            raise TrialFailed(f"plant reset failed: {e}") from None
         if not res.success:
             raise TrialFailed(f"plant reset failed: {res.message}")
+        if not res.initial_state_in_distribution:
+            self.get_logger().warning(f"episode {res.episode} starts outside the scenario's initial distribution "
+                                      f"(Mahalanobis distance {res.initial_state_distance:.2f}): "
+                                      f"{list(res.initial_state)}")
         try:
-            return conv.parse_reset_message(res.message)
+            return conv.episode_from_response(res, self.dt_ns)
         except ValueError as e:
             raise TrialFailed(str(e)) from None
 

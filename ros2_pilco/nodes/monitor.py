@@ -51,7 +51,7 @@ class MonitorNode(Node):
     def __init__(self) -> None:
         super().__init__("monitor")
         scn = declare_scenario(self)
-        self.jm = conv.JointMap.for_plant(scn.plant.name, scn.control_dim)
+        self.jm = conv.JointMap.for_scenario(scn)
         self.angle_idx = tuple(scn.angle_idx)
         self.state_names = tuple(scn.plant.state_names)
         self.dt_ns = conv.dt_ns(scn.dt)

@@ -27,6 +27,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 if TYPE_CHECKING:
+    from ros2_pilco.core.limits import ActuatorLimit
     from ros2_pilco.core.scenario import Scenario
 
 Values = dict[str, Any]
@@ -111,6 +112,21 @@ def declare_scenario(node: Node) -> "Scenario":
         return load_scenario(name)
     except (OSError, ValueError) as exc:
         raise ParameterError(f"{node.get_fully_qualified_name()}: parameter scenario {name!r}: {exc}") from None
+
+
+def declare_max_effort(node: Node, scn: "Scenario") -> "ActuatorLimit":
+    """Declare the read-only ``max_effort`` parameter (default: the scenario's
+    ``plant.max_effort``; a start-up value may only tighten it) and return the limit."""
+    from ros2_pilco.core.limits import ActuatorLimit
+
+    spec = ParamSpec("max_effort", [float(v) for v in scn.plant.max_effort], "hard actuator limit per control: "
+                     "|u_k| <= max_effort[k] (read-only; default the scenario's plant.max_effort, a start-up "
+                     "value may only tighten it)", read_only=True)
+    given = declare(node, [spec])["max_effort"]
+    try:
+        return ActuatorLimit.at_start_up(scn.plant.max_effort, given)
+    except ValueError as exc:
+        raise ParameterError(f"{node.get_fully_qualified_name()}: parameter max_effort: {exc}") from None
 
 
 _AS_DOUBLE = {Parameter.Type.INTEGER: Parameter.Type.DOUBLE, Parameter.Type.INTEGER_ARRAY: Parameter.Type.DOUBLE_ARRAY}

@@ -5,14 +5,17 @@ state on ``ground_truth`` (both ``sensor_msgs/JointState``, stamp = simulated ti
 sample, an exact multiple of dt; ``effort`` = the command applied over the step that ended
 at the sample, empty on the first sample of an episode; see ``conversions``), and
 ``[index, episode, stamp_ns]`` of every sample on ``~/sample_index``. Takes
-``effort_command`` (``std_msgs/Float64MultiArray``).
+``effort_command`` (``std_msgs/Float64MultiArray``), clamped to the hard actuator limit
+``max_effort`` (read-only, ``core.limits``; clamps counted). The model is the scenario's
+``plant.model`` (a built-in, an entry point, ``module:Class`` or ``file.py:Class``).
 
 Two clocks: ``realtime`` steps on a timer every dt / real_time_factor wall seconds, holding
 the latest command (zero-order hold); ``lockstep`` integrates the next step as soon as a
 command for the current sample arrives (fast tests). In both, no command within
-``command_timeout`` wall seconds means zero force (logged). ``~/reset`` (std_srvs/Trigger)
-draws x0 ~ N(mu0, Sigma0) (Eq. (3-3)) and starts a new episode; its answer names the first
-sample (``conversions.reset_message``). In lockstep, a command still in flight for the last
+``command_timeout`` wall seconds means zero force (logged). ``~/reset``
+(ros2_pilco_msgs/ResetEpisode) draws x0 ~ N(mu0, Sigma0) (Eq. (3-3)) and starts a new
+episode; its answer names the first sample, its measured state and whether that lies in
+the initial distribution (``core.robot.initial_state_check``). In lockstep, a command still in flight for the last
 pre-reset sample is discarded, so each step applies the answer to the sample it starts from
 (a controller slower than ``command_timeout`` can still leave it one sample behind).
 Lockstep flow control: while a recorder (the learner) publishes ``learner/recorded``, the
@@ -37,13 +40,15 @@ import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt64MultiArray
-from std_srvs.srv import Trigger
 
 from ros2_pilco.core.noise import NOISE_KINDS, NoiseModel, NoiseSchedule, make_noise
-from ros2_pilco.core.plants import make_plant, simulate_step
+from ros2_pilco.core.plants import plant_from_settings, simulate_step
+from ros2_pilco.core.robot import initial_state_check
 from ros2_pilco.nodes import conversions as conv
-from ros2_pilco.nodes.params import ParamSpec, ParamWatcher, Values, declare, declare_scenario
+from ros2_pilco.nodes.params import (ParameterError, ParamSpec, ParamWatcher, Values, declare, declare_max_effort,
+                                     declare_scenario)
 from ros2_pilco.nodes.runtime import run_node
+from ros2_pilco_msgs.srv import ResetEpisode
 
 # scenario noise parameter names -> core.noise keyword names
 _NOISE_KEYS = {"skew_normal": {"alpha": "alpha"}, "student_t": {"dof": "nu"}, "salt_pepper": {"location": "a"}}
@@ -67,8 +72,13 @@ class PlantNode(Node):
         super().__init__("plant")
         scn = declare_scenario(self)
         self.scn = scn
-        self.plant = make_plant(scn.plant.name, **dict(scn.plant.params))
-        self.jm = conv.JointMap.for_plant(scn.plant.name, scn.control_dim)
+        p = scn.plant
+        try:
+            self.plant = plant_from_settings(p.model, dict(p.params), p.state_names, p.control_dim, p.name)
+        except ValueError as exc:
+            raise ParameterError(f"{self.get_fully_qualified_name()}: scenario {scn.name!r}: {exc}") from None
+        self.jm = conv.JointMap.for_scenario(scn)
+        self.limit = declare_max_effort(self, scn)
         self.dt = scn.dt
         self.dt_ns = conv.dt_ns(scn.dt)
         np_ = dict(scn.noise.params)
@@ -87,8 +97,6 @@ class PlantNode(Node):
                       "recorder before stepping anyway (0: wait while it exists)", 0.0, 3600.0),
             ParamSpec("command_timeout", 0.5, "wall seconds without a command before zero force is applied "
                       "(0 disables the watchdog)", 0.0, 3600.0),
-            ParamSpec("u_max", float(scn.controller.u_max), "actuator limit: commands are clipped to "
-                      "+-u_max (0: no clipping)", 0.0, 1e6),
             ParamSpec("seed", int(scn.seed), "seed of the initial-state and noise generators", 0, 2**31 - 1,
                       read_only=True),
             ParamSpec("noise.kind", scn.noise.kind, "measurement noise family (chapter 6)",
@@ -114,7 +122,7 @@ class PlantNode(Node):
         self.pub_truth = self.create_publisher(JointState, "ground_truth", conv.SENSOR_QOS)
         self.pub_index = self.create_publisher(UInt64MultiArray, "~/sample_index", conv.SENSOR_QOS)
         self.create_subscription(Float64MultiArray, "effort_command", self._on_command, conv.SENSOR_QOS)
-        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_service(ResetEpisode, "~/reset", self._on_reset)
         self.recorder = None  # subscription to the recorder's acknowledgements
         if v["lockstep_recorder_topic"]:
             self.recorder = self.create_subscription(UInt64MultiArray, v["lockstep_recorder_topic"],
@@ -134,7 +142,7 @@ class PlantNode(Node):
         self.episode = -1
         self.reset_k = 0
         self.x = np.asarray(scn.initial_state.mu0, dtype=float)
-        self.counts = {"samples": 0, "rejected_commands": 0, "clipped_commands": 0, "watchdog_steps": 0,
+        self.counts = {"samples": 0, "rejected_commands": 0, "clamped_commands": 0, "watchdog_steps": 0,
                        "recorder_waits": 0, "recorder_timeouts": 0}
         self.step_timer = None
         self.pace_timer = None  # lockstep_max_rate: one-shot timer of a deferred step
@@ -146,7 +154,8 @@ class PlantNode(Node):
         self.get_logger().info(
             f"plant {scn.plant.name} from scenario {scn.name!r}: dt={self.dt} s, mode={v['mode']}, "
             f"noise {v['noise.kind']} std={v['noise.std']} schedule={v['noise.schedule']!r} "
-            f"({v['noise.schedule_clock']} clock), joints {list(self.jm.joint_names)}")
+            f"({v['noise.schedule_clock']} clock), joints {list(self.jm.joint_names)}, actuator limit "
+            f"max_effort={self.limit.as_list()}")
 
     # ---------------------------------------------------------------- parameters
     def _validate(self, cand: Values, changed: set[str]) -> None:
@@ -179,7 +188,8 @@ class PlantNode(Node):
         stamp = self.k * self.dt_ns
         sigma = self._sigma_now()
         eps = self.noise.sample(self.rng_noise, self.jm.state_dim, sigma=sigma)
-        self.pub_state.publish(conv.joint_state_msg(self.jm, self.x + eps, stamp, effort))
+        self.y = self.x + eps  # the newest measurement (after a reset: the measured x0)
+        self.pub_state.publish(conv.joint_state_msg(self.jm, self.y, stamp, effort))
         if self.params.values["publish_ground_truth"]:
             self.pub_truth.publish(conv.joint_state_msg(self.jm, self.x, stamp, effort))
         self.pub_index.publish(conv.sample_index_msg(self.k, self.episode, stamp))
@@ -249,10 +259,11 @@ class PlantNode(Node):
             self.get_logger().warning(f"rejected command #{self.counts['rejected_commands']}: {e}",
                                       throttle_duration_sec=2.0)
             return
-        u_max = self.params.values["u_max"]
-        if u_max > 0 and np.any(np.abs(u) > u_max):
-            self.counts["clipped_commands"] += 1
-            u = np.clip(u, -u_max, u_max)
+        u, clamped = self.limit.clamp(u)
+        if clamped:
+            self.counts["clamped_commands"] += 1
+            self.get_logger().warning(f"command clamped to the actuator limit max_effort {self.limit.as_list()} "
+                                      f"(#{self.counts['clamped_commands']})", throttle_duration_sec=5.0)
         self.last_cmd_wall = time.monotonic()
         if self.params.values["mode"] == "lockstep":
             if self.stale > 0:  # answers a sample of the previous episode
@@ -322,19 +333,21 @@ class PlantNode(Node):
             self.pace_timer = None
         self._step_if_allowed()
 
-    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+    def _on_reset(self, request: ResetEpisode.Request, response: ResetEpisode.Response) -> ResetEpisode.Response:
         timeout = self.params.values["command_timeout"]
         answering = timeout <= 0 or time.monotonic() - self.last_cmd_wall < timeout
         if self.params.values["mode"] == "lockstep" and self.awaiting and answering:
             self.stale = 1  # the answer to the last pre-reset sample is still in flight
         self.pending = None  # a deferred (paced or held) step belongs to the old episode
         self.blocked_since = None
-        x0 = self._start_episode()
+        self._start_episode()
         if self.step_timer is not None:
             self.step_timer.reset()  # a full period before the first step of the new episode
-        response.success = True
-        response.message = conv.reset_message(self.episode, self.k, self.k * self.dt_ns, x0)
-        self.get_logger().info(f"reset: {response.message}")
+        i0 = self.scn.initial_state
+        within, dist = initial_state_check(self.y, i0.mu0, i0.sigma0, self._sigma_now())
+        conv.fill_reset_response(response, self.episode, self.k, self.k * self.dt_ns, self.y, within, dist)
+        why = f" ({request.reason})" if request.reason else ""
+        self.get_logger().info(f"reset{why}: {response.message}")
         return response
 
     def _log_counts(self) -> None:

@@ -23,7 +23,7 @@ import sys
 from types import ModuleType
 from typing import Sequence
 
-NODES = ("plant", "controller", "monitor", "learner")
+NODES = ("plant", "controller", "monitor", "learner", "bridge")
 
 
 def _interrupted(signum: int, frame: object) -> None:
@@ -65,6 +65,10 @@ def monitor() -> int:
 
 def learner() -> int:
     return start("learner")
+
+
+def bridge() -> int:
+    return start("bridge")
 
 
 if __name__ == "__main__":

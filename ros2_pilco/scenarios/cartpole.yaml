@@ -9,10 +9,20 @@ seed: 0                       # master seed; every sampler gets a Generator deri
 
 plant:
   name: cartpole
-  # State convention (fixed): [x, x_dot, theta_dot, theta] (Eq. 4-10, angle index 3).
+  model: cartpole             # simulated by ros2_pilco.core.plants.CartPole (Eqs. 4-7, 4-8);
+                              # null: an external plant (a robot behind the bridge, docs/robot.md)
+  # State convention (fixed by the model): [x, x_dot, theta_dot, theta] (Eq. 4-10, angle index 3).
   state_names: [x, x_dot, theta_dot, theta]
   angle_idx: [3]              # GP inputs use sin/cos of theta (Eq. 4-11, appendix A-1)
   control_dim: 1              # horizontal force on the cart, N
+  joints:                     # sensor_msgs/JointState on joint_states: each joint's position and velocity state
+    - {name: cart_slider, position: x, velocity: x_dot}
+    - {name: pole_hinge, position: theta, velocity: theta_dot}
+  actuated: [cart_slider]     # the joint each control drives (its effort entry)
+  max_effort: [10.0]          # N; hard actuator limit: every command is clamped to it, and a policy
+                              # whose saturation u_max exceeds it is rejected (read-only in the nodes)
+  reset:
+    mode: simulated           # the plant node draws x0 ~ N(mu0, Sigma0) (Eq. 3-3); robots: routine | operator
   params:                     # Eqs. (4-7), (4-8); names as in ros2_pilco.core.plants
     m1: 0.5                   # cart mass, kg
     m2: 0.5                   # pole mass, kg

@@ -9,9 +9,15 @@ seed: 0
 
 plant:
   name: first_order
+  model: first_order          # simulated by ros2_pilco.core.plants.FirstOrderSystem
   state_names: [x]            # GP inputs [x, u], targets [delta x] (Eq. 3-4)
   angle_idx: []
   control_dim: 1
+  joints:
+    - {name: x, position: x, velocity: null}   # a position-only joint: JointState without velocity
+  actuated: [x]
+  max_effort: [10.0]          # hard actuator limit
+  reset: {mode: simulated}    # x0 ~ N(mu0, Sigma0), Eq. (3-3)
   params: {}                  # none: time constant 1 s and gain 1 are fixed by Eq. (2-28)
 
 dt: 0.1                       # s; 10 Hz control

@@ -11,11 +11,17 @@ seed: 0
 
 plant:
   name: pendulum
-  # State convention (fixed): [theta_dot, theta] (angle index 1); GP inputs
+  model: pendulum             # simulated by ros2_pilco.core.plants.Pendulum
+  # State convention (fixed by the model): [theta_dot, theta] (angle index 1); GP inputs
   # [theta_dot, sin theta, cos theta, u] (the Eq. 4-11 / A-2 pattern), targets Delta of both.
   state_names: [theta_dot, theta]
   angle_idx: [1]
   control_dim: 1              # torque at the pivot, N m
+  joints:
+    - {name: pendulum_hinge, position: theta, velocity: theta_dot}
+  actuated: [pendulum_hinge]
+  max_effort: [5.0]           # N m; hard actuator limit (controller.u_max must not exceed it)
+  reset: {mode: simulated}    # x0 ~ N(mu0, Sigma0), Eq. (3-3)
   params:                     # names as in ros2_pilco.core.plants
     m: 1.0                    # kg
     l: 1.0                    # m

@@ -8,9 +8,15 @@ seed: 0
 
 plant:
   name: second_order
+  model: second_order         # simulated by ros2_pilco.core.plants.SecondOrderSystem
   state_names: [x, x_dot]     # Eq. (4-3); no angles, so the GP inputs are [x, x_dot, u] (Eq. 4-5)
   angle_idx: []
   control_dim: 1
+  joints:
+    - {name: mass_slider, position: x, velocity: x_dot}
+  actuated: [mass_slider]
+  max_effort: [10.0]          # hard actuator limit, the control range of section 4-3
+  reset: {mode: simulated}    # x0 ~ N(mu0, Sigma0), Eq. (4-4)
   params: {}                  # none: G(s) = 1 / (s^2 + s + 1) is fixed (omega_n = 1, zeta = 0.5)
 
 dt: 0.1                       # s; 10 Hz control (section 4-1)

@@ -17,7 +17,7 @@ from tests.ros.harness import wait_until
 from tests.ros.node_helpers import NS, diag, joint_state, set_params, start_node
 
 SCN = load_scenario("cartpole")
-JM = conv.JointMap.for_plant("cartpole")
+JM = conv.JointMap.for_scenario(load_scenario("cartpole"))
 SEED = 1234
 U_MAX = 7.5
 

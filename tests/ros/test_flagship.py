@@ -37,13 +37,13 @@ import pytest
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64MultiArray
-from std_srvs.srv import Trigger
 
 from ros2_pilco.core.cost import point_cost
 from ros2_pilco.core.pilco import cost_spec
 from ros2_pilco.core.scenario import load_scenario
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco_msgs.msg import LearnerStatus, Policy, TrackerStatus
+from ros2_pilco_msgs.srv import ResetEpisode
 from tests.ros.harness import wait_until
 from tests.ros.node_helpers import NS, set_params
 
@@ -100,9 +100,9 @@ def evaluate(ros, truth, scn, jm, n: int) -> list[float]:
     """Total true cost (t = 1..H) of ``n`` episodes started by plant resets."""
     spec, costs = cost_spec(scn), []
     for _ in range(n):
-        answer = ros.call(Trigger, f"{NS}/plant/reset", Trigger.Request())
+        answer = ros.call(ResetEpisode, f"{NS}/plant/reset", ResetEpisode.Request(reason="evaluation"))
         assert answer.success, answer.message
-        _, _, first = conv.parse_reset_message(answer.message)
+        first = conv.ns_from_stamp(answer.first_stamp)
 
         def episode():
             xs = [conv.sample_from_joint_state(jm, m) for m in truth.snapshot()[-3 * scn.horizon:]]
@@ -117,7 +117,7 @@ def evaluate(ros, truth, scn, jm, n: int) -> list[float]:
 def launch_and_learn(ros, tmp_path):
     """Launch the system, wait for the first session to end and check it learned the swing-up."""
     scn = load_scenario("cartpole")
-    jm = conv.JointMap.for_plant("cartpole")
+    jm = conv.JointMap.for_scenario(load_scenario("cartpole"))
     topics = {"truth": ros.subscribe(JointState, "/pilco/ground_truth", 100000),
               "index": ros.subscribe(UInt64MultiArray, "/pilco/plant/sample_index", 100000),
               "status": ros.subscribe(LearnerStatus, "/pilco/learner/status", 10000),

@@ -21,7 +21,7 @@ from tests.ros.harness import wait_until
 from tests.ros.node_helpers import NS, diag, start_node, write_scenario
 
 DT_NS = conv.dt_ns(load_scenario("cartpole").dt)
-JM = conv.JointMap.for_plant("cartpole")
+JM = conv.JointMap.for_scenario(load_scenario("cartpole"))
 
 
 def _recorded(msg: LearnerStatus) -> int:

@@ -8,16 +8,16 @@ import time
 import numpy as np
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt64MultiArray
-from std_srvs.srv import Trigger
 
 from ros2_pilco.core.plants import make_plant, simulate_step
 from ros2_pilco.core.scenario import load_scenario
 from ros2_pilco.nodes import conversions as conv
+from ros2_pilco_msgs.srv import ResetEpisode
 from tests.ros.harness import wait_until
 from tests.ros.node_helpers import NS, eps_pairs, set_params, set_params_atomically, start_node
 
 SCN = load_scenario("cartpole")
-JM = conv.JointMap.for_plant("cartpole")
+JM = conv.JointMap.for_scenario(load_scenario("cartpole"))
 DT_NS = conv.dt_ns(SCN.dt)
 
 
@@ -43,14 +43,18 @@ def test_realtime_rate_reset_and_watchdog(ros):
     assert all(idx[s] == s // DT_NS for s in stamps if s in idx), "sample index = stamp / dt"
 
     # reset: an episode-start sample (empty effort) at the announced stamp, state ~ N(mu0, Sigma0)
-    resp = ros.call(Trigger, f"{NS}/plant/reset", Trigger.Request())
+    resp = ros.call(ResetEpisode, f"{NS}/plant/reset", ResetEpisode.Request(reason="test"))
     assert resp.success, resp.message
-    episode, k0, stamp0 = conv.parse_reset_message(resp.message)
-    assert episode == 1 and stamp0 == k0 * DT_NS
+    episode, k0, stamp0 = conv.episode_from_response(resp, DT_NS)
+    assert episode == 1 and stamp0 == k0 * DT_NS and f"episode 1 starts at sample {k0}" in resp.message
     start = truth.wait_for(1, where=lambda m: conv.ns_from_stamp(m.header.stamp) == stamp0)[0]
     assert list(start.effort) == []
     x0 = _state(start)
     assert np.all(np.abs(x0 - SCN.initial_state.mu0) < 5 * np.sqrt(np.diag(SCN.initial_state.sigma0)))
+    measured = states.wait_for(1, where=lambda m: conv.ns_from_stamp(m.header.stamp) == stamp0)[0]
+    np.testing.assert_array_equal(resp.initial_state, _state(measured))  # the answer names the measured y0
+    assert resp.initial_state_in_distribution and 0 < resp.initial_state_distance < 5
+    assert "reset (test): episode 1 starts at sample" in plant.output()
 
     # commands are applied (zero-order hold) and the watchdog zeroes them when they stop
     pub = ros.node.create_publisher(Float64MultiArray, f"{NS}/effort_command", conv.SENSOR_QOS)
@@ -98,7 +102,7 @@ def test_lockstep_follows_commands_and_integrates_the_dynamics(ros):
     # a reset while the answer to the current sample is in flight: that stale answer is dropped
     for _ in range(3):
         n = len(truth)
-        stamp0 = conv.parse_reset_message(ros.call(Trigger, f"{NS}/plant/reset", Trigger.Request()).message)[2]
+        stamp0 = conv.ns_from_stamp(ros.call(ResetEpisode, f"{NS}/plant/reset", ResetEpisode.Request()).first_stamp)
         truth.wait_for(n + 30, timeout=30)
     msgs = truth.snapshot()
     plant_model = make_plant(SCN.plant.name, **dict(SCN.plant.params))

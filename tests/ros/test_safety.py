@@ -69,10 +69,21 @@ def test_a_rogue_policy_and_a_raised_u_max_never_command_beyond_the_actuator_lim
     assert figures["policies_rejected"] == 1 and figures["policies_accepted"] == 0, figures
     assert policy_diag["policy_session"] == "-1", "no policy in use: zero commands"
     assert "exceeds the actuator limit max_effort" in policy_diag["last_error"], policy_diag
-    assert not raised.successful and "max_effort" in raised.reason, raised.reason
+    assert not raised.successful and "u_max out of range" in raised.reason, raised.reason
     assert not lifted.successful, "max_effort is read-only"
     assert figures["random_after_u_max_1e6_max_abs_command"] <= LIMIT, figures
     assert np.std([m.data[0] for m in random_cmds]) > 1.0, "random mode still uses the range up to the limit"
     assert figures["plant_max_abs_applied_effort"] <= LIMIT, figures
     assert rogue.stop() == 0, rogue.output()
+
+    # a policy saturating exactly at the limit is a legitimate one: accepted, and it drives the plant
+    assert set_params(ros, "controller", mode="policy")[0].successful
+    at_limit = ros.start("at_limit", "cartpole", repr(LIMIT), f"{NS}/policy", python_module="tests.ros.rogue")
+    wait_until(lambda: [d for d in diag(diags, f"{NS}/controller") if d["policies_accepted"] == "1"
+                        and d["policy_session"] == "666"], 30, "the controller to accept the policy at the limit")
+    n = len(commands)
+    commands.wait_for(n + 20, timeout=60)
+    used = commands.snapshot()[n:]
+    assert _max_abs(used) <= LIMIT and _max_abs(used) > 0.5 * LIMIT, _max_abs(used)
+    assert at_limit.stop() == 0, at_limit.output()
     assert launch.stop(timeout=30) == 0, launch.output()

@@ -1,0 +1,86 @@
+"""Pure logic of learning on a robot: the learning clock, settling after a reset, and whether an
+episode's measured initial state belongs to the scenario's initial distribution.
+
+No ROS here; the bridge node (``nodes/bridge.py``) wires these to topics and services.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.stats import chi2
+
+#: Confidence of the initial-distribution test (two samples in a thousand from the right
+#: distribution are flagged).
+INITIAL_STATE_CONFIDENCE = 0.999
+
+
+def sample_index(now_ns: int, start_ns: int, dt_ns: int) -> int:
+    """Learning-clock index of a tick at ``now_ns``: ``round((now - start) / dt)``.
+
+    A late tick keeps its own index (a missed tick leaves a gap in the stamps, which the
+    recorder sees), so a sample's stamp ``k dt`` is always within dt/2 of when it was taken.
+    """
+    return int(round((int(now_ns) - int(start_ns)) / int(dt_ns)))
+
+
+def initial_state_check(y0: np.ndarray, mu0: np.ndarray, sigma0: np.ndarray, noise_std: float,
+                        confidence: float = INITIAL_STATE_CONFIDENCE) -> tuple[bool, float]:
+    """(within, Mahalanobis distance) of a measured initial state y0 [D].
+
+    A measurement of x0 ~ N(mu0, Sigma0) (Eq. 3-3) with noise N(0, sigma^2 I) (Eq. 3-2) is
+    ~ N(mu0, Sigma0 + sigma^2 I); it is within the distribution when its squared distance is
+    below the chi-square quantile with D degrees of freedom. A direction of zero variance
+    admits only round-off.
+    """
+    y0, mu0 = np.asarray(y0, dtype=float), np.asarray(mu0, dtype=float)
+    d = mu0.size
+    cov = np.asarray(sigma0, dtype=float).reshape(d, d) + float(noise_std) ** 2 * np.eye(d)
+    scale = max(1.0, float(np.max(np.abs(np.diag(cov)))))
+    cov = cov + 1e-12 * scale * np.eye(d)
+    r = y0 - mu0
+    m2 = float(r @ np.linalg.solve(cov, r))
+    if not math.isfinite(m2):
+        return False, math.inf
+    return m2 <= float(chi2.ppf(confidence, d)), math.sqrt(max(m2, 0.0))
+
+
+class Settler:
+    """Decides when a robot is at rest: over the last ``window`` samples, every checked state
+    (tolerance not None) changed by at most its tolerance (max - min)."""
+
+    def __init__(self, tolerance: Sequence[float | None], window: int) -> None:
+        if window < 2:
+            raise ValueError(f"window must be >= 2 samples, got {window}")
+        self.tolerance = tuple(tolerance)
+        self.checked = [i for i, t in enumerate(self.tolerance) if t is not None]
+        if not self.checked:
+            raise ValueError("settling needs a tolerance on at least one state")
+        self.window = int(window)
+        self.samples: deque[np.ndarray] = deque(maxlen=self.window)
+
+    def clear(self) -> None:
+        self.samples.clear()
+
+    def add(self, y: np.ndarray) -> None:
+        y = np.asarray(y, dtype=float)
+        if y.shape != (len(self.tolerance),):
+            raise ValueError(f"state must have {len(self.tolerance)} entries, got {y.shape}")
+        self.samples.append(y)
+
+    def spread(self) -> np.ndarray:
+        """max - min of every state over the samples so far (NaN before two samples)."""
+        if len(self.samples) < 2:
+            return np.full(len(self.tolerance), np.nan)
+        a = np.asarray(self.samples)
+        return a.max(axis=0) - a.min(axis=0)
+
+    @property
+    def settled(self) -> bool:
+        if len(self.samples) < self.window:
+            return False
+        s = self.spread()
+        return all(s[i] <= self.tolerance[i] for i in self.checked)  # type: ignore[operator]

@@ -1,0 +1,426 @@
+"""Robot bridge: a robot's driver on one side, the learning graph on the other, in place of the
+plant node (``ros2 run ros2_pilco bridge``, ``ros2-pilco-bridge``).
+
+Robot side (standard messages, ros2_control conventions): reads the robot's
+``sensor_msgs/JointState`` on ``robot.state_topic`` at whatever rate the driver publishes
+(best effort; the scenario's joints picked by name, other joints and the driver's measured
+effort ignored) and writes ``std_msgs/Float64MultiArray`` on ``robot.command_topic``: the F
+efforts of the scenario's ``plant.actuated`` joints in order, as a forward command
+controller takes them.
+
+Learning side, the plant node's contract (``conversions``): every dt on the node's clock
+(ROS time, so sim time too) the newest robot state becomes sample k = round((t - t0) / dt) on
+``joint_states`` (stamp k dt, an exact multiple of dt; a missed tick leaves a gap), with
+``plant/sample_index``. Its ``effort`` is the last command the bridge sent the robot before
+the sample, i.e. the command applied over the step that ended there; empty on an episode's
+first sample. ``effort_command`` from the controller is forwarded as it arrives, clamped to
+the hard actuator limit ``max_effort`` (read-only, ``core.limits``).
+
+Stopping ("stop commanding", ``stop_action``: ``zero`` sends zero effort every dt, ``hold``
+sends nothing, so a forward command controller keeps its last command): when the newest
+robot state is older than ``stale_timeout`` (stale: no sample is published, the recorder
+sees the gap), when no ``effort_command`` came for ``command_timeout`` s, and when a reset
+begins. Commands arriving meanwhile are dropped (counted).
+
+Reset (``plant/reset``, ros2_pilco_msgs/ResetEpisode), by ``reset.mode``: ``routine`` calls
+the robot's ``std_srvs/Trigger`` homing service ``reset.service``, then waits until every
+checked state changed by at most ``reset.settle_tolerance`` over ``reset.settle_time``
+(``core.robot.Settler``); ``operator`` waits until a person confirms on ``~/confirm_reset``
+(std_srvs/Trigger; ``ros2-pilco confirm-reset``). No samples are published during a reset;
+the next one starts the episode, and the answer names it, with its measured state and
+whether that lies in the scenario's initial distribution.
+
+Diagnostics on ``/diagnostics``: counters, reset state, and the latency the bridge adds
+(command: controller's message received -> robot command published; state: robot sample
+received -> published on ``joint_states``, which includes waiting for the tick).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, UInt64MultiArray
+from std_srvs.srv import Trigger
+
+from ros2_pilco.core.robot import Settler, initial_state_check, sample_index
+from ros2_pilco.nodes import conversions as conv
+from ros2_pilco.nodes.params import (ParameterError, ParamSpec, ParamWatcher, declare, declare_max_effort,
+                                     declare_scenario)
+from ros2_pilco.nodes.runtime import run_node
+from ros2_pilco_msgs.srv import ResetEpisode
+
+RESET_MODES = ("routine", "operator")
+STOP_ACTIONS = ("zero", "hold")
+
+
+class ResetFailed(Exception):
+    """A reset that could not start a new episode; the text says why."""
+
+
+@dataclass
+class RobotSample:
+    state: np.ndarray  # [D]
+    clock_ns: int  # node clock when it arrived
+    wall_ns: int  # wall clock when the middleware received it
+
+
+def _stats_ms(values: deque) -> dict[str, float]:
+    if not values:
+        return {"p50": float("nan"), "p99": float("nan"), "max": float("nan")}
+    a = np.asarray(values) * 1e3
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+class BridgeNode(Node):
+    def __init__(self) -> None:
+        super().__init__("bridge")
+        scn = declare_scenario(self)
+        self.scn = scn
+        self.jm = conv.JointMap.for_scenario(scn)
+        self.limit = declare_max_effort(self, scn)
+        self.dt_ns = conv.dt_ns(scn.dt)
+        r = scn.plant.reset
+        mode = r.mode if r.mode in RESET_MODES else "operator"
+        d = scn.state_dim
+        self.specs = [
+            ParamSpec("robot.state_topic", "/joint_states", "the robot driver's sensor_msgs/JointState (read-only)",
+                      read_only=True),
+            ParamSpec("robot.command_topic", "/effort_controller/commands", "the robot's forward command "
+                      "controller, std_msgs/Float64MultiArray of the actuated joints' efforts (read-only)",
+                      read_only=True),
+            ParamSpec("stale_timeout", max(0.1, 2.0 * scn.dt), "s: a robot state older than this is stale: no "
+                      "sample, stop commanding (read-only)", 1e-3, 3600.0, read_only=True),
+            ParamSpec("command_timeout", 0.5, "s without effort_command before the bridge stops commanding "
+                      "(0: never; read-only)", 0.0, 3600.0, read_only=True),
+            ParamSpec("stop_action", "zero", "stop commanding means: zero (send zero effort every dt) or hold "
+                      "(send nothing: the robot's controller keeps its last command) (read-only)",
+                      choices=STOP_ACTIONS, read_only=True),
+            ParamSpec("reset.mode", mode, "routine (call reset.service, wait until settled) or operator (wait "
+                      "for ~/confirm_reset) (read-only)", choices=RESET_MODES, read_only=True),
+            ParamSpec("reset.service", r.service, "routine: the robot's std_srvs/Trigger homing service "
+                      "(read-only)", read_only=True),
+            ParamSpec("reset.settle_time", float(r.settle_time), "routine: s the state must stay within "
+                      "reset.settle_tolerance (read-only)", 1e-3, 3600.0, read_only=True),
+            ParamSpec("reset.settle_tolerance", [-1.0 if t is None else float(t) for t in r.settle_tolerance]
+                      or [-1.0] * d, "routine: per state, the largest change over settle_time at rest "
+                      "(-1: not checked; read-only)", read_only=True),
+            ParamSpec("reset.timeout", float(r.timeout), "s for the homing routine and settling, or for the "
+                      "operator's confirmation (0: no limit; read-only)", 0.0, 1e6, read_only=True),
+            ParamSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages", 0.05, 3600.0),
+        ]
+        v = declare(self, self.specs)
+        self.params = ParamWatcher(self, self.specs, v)
+        self.stale_ns = int(v["stale_timeout"] * 1e9)
+        tol = [None if t < 0 else float(t) for t in v["reset.settle_tolerance"]]
+        if len(tol) != d:
+            raise ParameterError(f"{self.get_fully_qualified_name()}: parameter reset.settle_tolerance must have "
+                                 f"{d} entries (one per state), got {len(tol)}")
+        if v["reset.mode"] == "routine":
+            if not v["reset.service"]:
+                raise ParameterError(f"{self.get_fully_qualified_name()}: reset.mode routine needs reset.service "
+                                     "(the robot's std_srvs/Trigger homing service)")
+            if all(t is None for t in tol):
+                raise ParameterError(f"{self.get_fully_qualified_name()}: reset.mode routine needs "
+                                     "reset.settle_tolerance on at least one state")
+            window = int(math.ceil(v["reset.settle_time"] / scn.dt - 1e-9)) + 1
+            self.settler: Settler | None = Settler(tol, max(2, window))
+        else:
+            self.settler = None
+
+        self.lock = threading.Lock()
+        self.latest: RobotSample | None = None
+        self.t0_ns = self.get_clock().now().nanoseconds
+        self.tick_k = -1  # index of the last tick
+        self.k = -1  # index of the last published sample
+        self.episode = -1
+        self.episode_start = True  # the next published sample starts an episode
+        self.sent: np.ndarray | None = None  # the last command sent to the robot
+        self.last_cmd_wall = time.monotonic()
+        self.stale = True
+        self.stale_since: float | None = None
+        self.timed_out = False
+        self.reset_state = "idle"  # idle | stopping | homing | settling | waiting_for_operator | starting
+        self.confirmed = threading.Event()
+        self.started = threading.Event()
+        self.started_sample: tuple[int, int, np.ndarray] | None = None
+        self.counts = {"samples": 0, "robot_states": 0, "rejected_robot_states": 0, "stale_ticks": 0,
+                       "commands_forwarded": 0, "rejected_commands": 0, "dropped_commands": 0,
+                       "clamped_commands": 0, "stop_commands": 0, "resets": 0, "resets_failed": 0}
+        self.last_error = ""
+        self.lat_cmd: deque = deque(maxlen=2000)
+        self.lat_state: deque = deque(maxlen=2000)
+
+        io, srv = MutuallyExclusiveCallbackGroup(), ReentrantCallbackGroup()
+        self.pub_state = self.create_publisher(JointState, "joint_states", conv.RECORD_QOS)
+        self.pub_index = self.create_publisher(UInt64MultiArray, "plant/sample_index", conv.SENSOR_QOS)
+        self.pub_robot = self.create_publisher(Float64MultiArray, v["robot.command_topic"], conv.ROBOT_COMMAND_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", conv.STATUS_QOS)
+        self.create_subscription(JointState, v["robot.state_topic"], self._on_robot_state, conv.ROBOT_STATE_QOS,
+                                 callback_group=io)
+        self.create_subscription(Float64MultiArray, "effort_command", self._on_command, conv.SENSOR_QOS,
+                                 callback_group=io)
+        self.create_timer(scn.dt, self._tick, callback_group=io)
+        self.create_service(ResetEpisode, "plant/reset", self._on_reset, callback_group=srv)
+        self.create_service(Trigger, "~/confirm_reset", self._on_confirm, callback_group=srv)
+        self.homing = self.create_client(Trigger, v["reset.service"], callback_group=srv) \
+            if v["reset.mode"] == "routine" else None
+        self.create_timer(v["diagnostics_period"], self._publish_diagnostics, callback_group=srv)
+        self.get_logger().info(
+            f"bridge for {scn.plant.name!r} (scenario {scn.name!r}): robot state {v['robot.state_topic']} -> "
+            f"joint_states every {scn.dt} s, effort_command -> {v['robot.command_topic']} (joints "
+            f"{[self.jm.joint_names[j] for j in self.jm.actuated]}), actuator limit max_effort="
+            f"{self.limit.as_list()}, reset {v['reset.mode']}"
+            + (f" via {v['reset.service']}" if v["reset.mode"] == "routine" else "")
+            + f", stop action {v['stop_action']}; waiting for the robot state")
+
+    # ---------------------------------------------------------------- robot side
+    def _on_robot_state(self, msg: JointState, info: dict) -> None:
+        try:
+            y = conv.state_from_robot(self.jm, msg)
+        except conv.ConversionError as e:
+            self.counts["rejected_robot_states"] += 1
+            self.last_error = f"robot state rejected: {e}"
+            self.get_logger().warning(f"rejected robot state #{self.counts['rejected_robot_states']}: {e}",
+                                      throttle_duration_sec=5.0)
+            return
+        received = info.get("received_timestamp") if isinstance(info, dict) else None
+        self.latest = RobotSample(y, self.get_clock().now().nanoseconds, int(received or time.time_ns()))
+        self.counts["robot_states"] += 1
+
+    def _send(self, u: np.ndarray) -> None:
+        self.pub_robot.publish(conv.command_msg(u))
+        self.sent = u
+
+    def _stop_commanding(self, why: str) -> None:
+        """Apply ``stop_action`` once: zero effort, or nothing (the robot keeps its last command)."""
+        if self.params.values["stop_action"] == "zero":
+            self._send(np.zeros(self.jm.control_dim))
+            self.counts["stop_commands"] += 1
+        self.get_logger().debug(f"stop commanding: {why}")
+
+    # ---------------------------------------------------------------- learning side
+    def _on_command(self, msg: Float64MultiArray, info: dict) -> None:
+        t0 = time.time_ns()
+        try:
+            u = conv.command_from_msg(msg, self.jm.control_dim)
+        except conv.ConversionError as e:
+            self.counts["rejected_commands"] += 1
+            self.get_logger().warning(f"rejected command #{self.counts['rejected_commands']}: {e}",
+                                      throttle_duration_sec=2.0)
+            return
+        u, clamped = self.limit.clamp(u)
+        with self.lock:  # a reset starting now sends its stop command after this one, never before
+            if self.reset_state != "idle" or self.stale:
+                self.counts["dropped_commands"] += 1  # a reset owns the robot, or its state is unknown
+                return
+            self._send(u)
+        self.counts["commands_forwarded"] += 1
+        if clamped:
+            self.counts["clamped_commands"] += 1
+            self.get_logger().warning(f"command clamped to the actuator limit max_effort {self.limit.as_list()} "
+                                      f"(#{self.counts['clamped_commands']})", throttle_duration_sec=5.0)
+        self.last_cmd_wall = time.monotonic()
+        if self.timed_out:
+            self.timed_out = False
+            self.get_logger().info("commands resumed")
+        received = info.get("received_timestamp") if isinstance(info, dict) else None
+        self.lat_cmd.append(max(0.0, (time.time_ns() - int(received or t0)) * 1e-9))
+
+    def _tick(self) -> None:
+        now = self.get_clock().now().nanoseconds
+        k = sample_index(now, self.t0_ns, self.dt_ns)
+        if k <= self.tick_k:  # an early timer callback: this sample is taken already
+            return
+        self.tick_k = k
+        s = self.latest
+        if s is None or now - s.clock_ns > self.stale_ns:
+            self._on_stale(s)
+            return
+        if self.stale:
+            self.stale = False
+            self.episode_start = True  # continuity with the samples before the gap is lost
+            self.get_logger().info("robot state is fresh again" if self.stale_since is not None
+                                   else "robot state received: publishing samples")
+        state = self.reset_state
+        if state == "settling" and self.settler is not None:
+            self.settler.add(s.state)
+        if state not in ("idle", "starting"):
+            return  # no samples while the reset owns the robot
+        if state == "idle":
+            self._watchdog()
+        self._publish_sample(k, s)
+        if state == "starting":
+            self.started_sample = (self.episode, k, s.state)
+            self.started.set()
+
+    def _publish_sample(self, k: int, s: RobotSample) -> None:
+        effort = None
+        if self.episode_start:
+            self.episode += 1
+            self.episode_start = False
+        else:
+            effort = self.sent if self.sent is not None else np.zeros(self.jm.control_dim)
+        stamp = k * self.dt_ns
+        self.pub_state.publish(conv.joint_state_msg(self.jm, s.state, stamp, effort))
+        self.pub_index.publish(conv.sample_index_msg(k, self.episode, stamp))
+        self.k = k
+        self.counts["samples"] += 1
+        self.lat_state.append(max(0.0, (time.time_ns() - s.wall_ns) * 1e-9))
+
+    def _on_stale(self, s: RobotSample | None) -> None:
+        self.counts["stale_ticks"] += 1
+        if not self.stale:
+            self.stale = True
+            self.stale_since = time.monotonic()
+            age = (self.get_clock().now().nanoseconds - s.clock_ns) * 1e-9 if s is not None else math.inf
+            self.last_error = f"robot state stale (newest {age:.3f} s old)"
+            self.get_logger().warning(f"{self.last_error}, stale_timeout {self.params.values['stale_timeout']:g} s: "
+                                      "no samples, stop commanding")
+        if self.reset_state in ("idle", "starting"):  # during homing or an operator's reset the robot is theirs
+            self._stop_commanding("robot state stale")
+
+    def _watchdog(self) -> None:
+        timeout = self.params.values["command_timeout"]
+        if timeout <= 0 or time.monotonic() - self.last_cmd_wall <= timeout:
+            return
+        if not self.timed_out:
+            self.timed_out = True
+            self.get_logger().warning(f"no effort_command for {timeout:g} s: stop commanding "
+                                      f"({self.params.values['stop_action']})")
+        self._stop_commanding("command timeout")
+
+    # ---------------------------------------------------------------- reset
+    def _on_reset(self, request: ResetEpisode.Request, response: ResetEpisode.Response) -> ResetEpisode.Response:
+        with self.lock:
+            if self.reset_state != "idle":
+                response.success = False
+                response.message = f"a reset is already in progress ({self.reset_state})"
+                return response
+            self.reset_state = "stopping"
+        v = self.params.values
+        why = f" ({request.reason})" if request.reason else ""
+        self.get_logger().info(f"reset{why}: {v['reset.mode']}")
+        self.counts["resets"] += 1
+        timeout = float(v["reset.timeout"])
+        deadline = time.monotonic() + timeout if timeout > 0 else math.inf
+        try:
+            self._stop_commanding("reset")
+            if v["reset.mode"] == "routine":
+                self._homing(deadline)
+            else:
+                self._wait_for_operator(deadline)
+            self.started.clear()
+            self.episode_start = True
+            self.reset_state = "starting"
+            if not self._wait(self.started.is_set, min(deadline, time.monotonic() + 10 * self.scn.dt + 5.0)):
+                raise ResetFailed(f"no fresh robot state to start the episode with ({self.last_error})")
+            episode, k, y0 = self.started_sample  # type: ignore[misc]
+            i0 = self.scn.initial_state
+            within, dist = initial_state_check(y0, i0.mu0, i0.sigma0, self.scn.noise.std)
+            conv.fill_reset_response(response, episode, k, k * self.dt_ns, y0, within, dist)
+            if not within:
+                self.get_logger().warning(f"episode {episode} starts outside the initial distribution "
+                                          f"(Mahalanobis distance {dist:.2f})")
+            self.get_logger().info(f"reset done: {response.message}")
+        except ResetFailed as e:
+            self.counts["resets_failed"] += 1
+            self.last_error = f"reset failed: {e}"
+            self.get_logger().error(self.last_error)
+            response.success, response.message = False, str(e)
+            self.episode_start = True  # whatever the robot did, the stream does not continue the old episode
+        finally:
+            self.last_cmd_wall = time.monotonic()  # the command timeout counts from the episode start
+            self.reset_state = "idle"
+        return response
+
+    def _wait(self, done, deadline: float) -> bool:
+        while not done():
+            if time.monotonic() > deadline or not self.context.ok():
+                return False
+            time.sleep(0.005)
+        return True
+
+    def _homing(self, deadline: float) -> None:
+        assert self.homing is not None and self.settler is not None
+        self.reset_state = "homing"
+        name = self.homing.srv_name
+        if not self._wait(self.homing.service_is_ready, min(deadline, time.monotonic() + 10.0)):
+            raise ResetFailed(f"homing service {name} is not available")
+        future = self.homing.call_async(Trigger.Request())
+        if not self._wait(future.done, deadline):
+            raise ResetFailed(f"homing service {name} did not answer within reset.timeout")
+        answer = future.result()
+        if answer is None or not answer.success:
+            raise ResetFailed(f"homing service {name} failed: {'' if answer is None else answer.message}")
+        self.get_logger().info(f"homing: {answer.message or 'done'}; waiting until the state settles")
+        self.settler.clear()
+        self.reset_state = "settling"
+        if not self._wait(lambda: self.settler.settled, deadline):  # type: ignore[union-attr]
+            spread = self.settler.spread()
+            raise ResetFailed(f"the state did not settle within reset.timeout (largest change over "
+                              f"{self.params.values['reset.settle_time']:g} s: {np.round(spread, 4).tolist()}, "
+                              f"tolerance {list(self.settler.tolerance)})")
+
+    def _wait_for_operator(self, deadline: float) -> None:
+        self.confirmed.clear()
+        self.reset_state = "waiting_for_operator"
+        i0 = self.scn.initial_state
+        prompt = (f"reset: waiting for the operator to bring the robot to its initial state (mean "
+                  f"{np.round(i0.mu0, 3).tolist()}, std {np.round(np.sqrt(np.diag(i0.sigma0)), 3).tolist()}) and "
+                  f"confirm: ros2-pilco confirm-reset --namespace {self.get_namespace()} (or call "
+                  f"{self.get_fully_qualified_name()}/confirm_reset)")
+        self.get_logger().warning(prompt)
+        last = time.monotonic()
+        while not self.confirmed.wait(0.05):
+            if time.monotonic() > deadline or not self.context.ok():
+                raise ResetFailed("the operator did not confirm within reset.timeout")
+            if time.monotonic() - last > 30.0:
+                self.get_logger().warning(prompt)
+                last = time.monotonic()
+        self.get_logger().info("reset confirmed by the operator")
+
+    def _on_confirm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self.reset_state != "waiting_for_operator":
+            response.success = False
+            response.message = f"no reset is waiting for confirmation (reset state: {self.reset_state})"
+            return response
+        self.confirmed.set()
+        response.success = True
+        response.message = f"confirmed: episode {self.episode + 1} starts at the next sample"
+        return response
+
+    # ---------------------------------------------------------------- reporting
+    def _publish_diagnostics(self) -> None:
+        cmd, st = _stats_ms(self.lat_cmd), _stats_ms(self.lat_state)
+        values = {"reset_state": self.reset_state, "episode": self.episode, "sample": self.k,
+                  "stale": self.stale, "max_effort": self.limit.as_list(), **self.counts,
+                  **{f"latency_command_ms_{k}": v for k, v in cmd.items()},
+                  **{f"latency_state_ms_{k}": v for k, v in st.items()},
+                  "last_error": self.last_error}
+        waiting = self.reset_state == "waiting_for_operator"
+        level = DiagnosticStatus.WARN if self.stale or waiting or self.timed_out else DiagnosticStatus.OK
+        text = ("waiting for the operator to confirm the reset" if waiting else
+                "robot state stale" if self.stale else f"{self.reset_state}, episode {self.episode}, "
+                f"{self.counts['samples']} samples")
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [conv.diagnostic_status(self.get_fully_qualified_name(), level, text, values)]
+        self.pub_diag.publish(arr)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(BridgeNode, sys.argv if args is None else args, threads=4)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
