@@ -188,12 +188,12 @@ class PlantSettings:
             used += [j.position] + ([j.velocity] if j.velocity is not None else [])
         dup = sorted({s for s in used if used.count(s) > 1})
         check(not dup, "joints", f"use the state(s) {', '.join(dup)} more than once")
-        missing = [s for s in self.state_names if s not in used]
-        check(not missing, "joints", f"must place every state; {', '.join(missing)} belong(s) to no joint")
         with_v = [j.velocity is not None for j in self.joints]
         check(all(with_v) or not any(with_v), "joints",
               "either every joint or no joint has a velocity state (sensor_msgs/JointState carries both or "
               "neither)")
+        missing = [s for s in self.state_names if s not in used]
+        check(not missing, "joints", f"must place every state; {', '.join(missing)} belong(s) to no joint")
 
     @property
     def state_dim(self) -> int:

@@ -213,3 +213,96 @@ def test_rollout_validation():
         rollout_trial(p, lambda y, t: [0.0], np.zeros(2), 5, 0.1, None, None)
     with pytest.raises(ValueError, match="H"):
         rollout_trial(p, lambda y, t: [0.0], np.zeros(4), -1, 0.1, None, None)
+
+
+# --- a user's own model: file.py:Class, module:Class, entry point ------------------------------
+USER_PLANT = '''
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from ros2_pilco.core.plants import Plant
+
+
+@dataclass(frozen=True)
+class Leaky(Plant):
+    """x' = -a x + b u (no class-level names: the scenario gives them)."""
+
+    a: float = 2.0
+    b: float = 0.5
+    _positive: ClassVar[tuple[str, ...]] = ("a",)
+
+    def derivatives(self, t, x, u):
+        return np.array([-self.a * x[0] + self.b * u[0]])
+
+
+@dataclass(frozen=True)
+class Named(Leaky):
+    name: ClassVar[str] = "named"
+    state_names: ClassVar[tuple[str, ...]] = ("p", "q")
+    control_names: ClassVar[tuple[str, ...]] = ("u",)
+
+
+class NotAPlant:
+    pass
+'''
+
+
+def _user_module(tmp_path, name="user_plants"):
+    path = tmp_path / f"{name}.py"
+    path.write_text(USER_PLANT)
+    return path
+
+
+def test_a_model_from_a_file_gets_the_scenarios_names_and_integrates_its_own_ode(tmp_path):
+    from ros2_pilco.core.plants import plant_from_settings
+
+    path = _user_module(tmp_path)
+    p = plant_from_settings(f"{path}:Leaky", {"a": 1.0}, ["level"], 1, "tank")
+    assert (p.name, p.state_names, p.control_names, p.params) == ("tank", ("level",), ("u0",), {"a": 1.0, "b": 0.5})
+    x1 = simulate_step(p, np.array([0.0]), np.array([2.0]), 0.5)  # x' = -x + 1 from 0: 1 - exp(-t)
+    np.testing.assert_allclose(x1, [1.0 - np.exp(-0.5)], rtol=1e-9)
+    with pytest.raises(ValueError, match="parameter a must be > 0"):
+        plant_from_settings(f"{path}:Leaky", {"a": -1.0}, ["level"], 1)
+    with pytest.raises(ValueError, match=r"unknown parameters \['c'\] for plant"):
+        plant_from_settings(f"{path}:Leaky", {"c": 1.0}, ["level"], 1)
+    with pytest.raises(ValueError, match=r"has 2 states \['p', 'q'\]; the scenario's plant.state_names has 1"):
+        plant_from_settings(f"{path}:Named", {}, ["level"], 1)
+    with pytest.raises(ValueError, match="must be a dataclass subclass of ros2_pilco.core.plants.Plant"):
+        plant_from_settings(f"{path}:NotAPlant", {}, ["level"], 1)
+    with pytest.raises(ValueError, match=r"user_plants.py has no 'Missing'"):
+        plant_from_settings(f"{path}:Missing", {}, ["level"], 1)
+    with pytest.raises(ValueError, match=r"no such file"):
+        plant_from_settings(f"{tmp_path / 'nope.py'}:Leaky", {}, ["level"], 1)
+    with pytest.raises(ValueError, match=r"is external \(plant.model is null\): it runs on a robot behind the bridge"):
+        plant_from_settings(None, {}, ["level"], 1, "tank")
+
+
+def test_a_model_from_a_module_on_the_python_path_and_an_import_error_in_one_line(tmp_path, monkeypatch):
+    _user_module(tmp_path, "my_lab_plants")
+    (tmp_path / "broken_plants.py").write_text("import numpy\nraise RuntimeError('calibration file missing')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    p = make_plant("my_lab_plants:Named", a=3.0)
+    assert p.name == "named" and p.derivatives(0, np.array([1.0, 0.0]), np.array([0.0]))[0] == -3.0
+    with pytest.raises(ValueError, match=r"plant model 'broken_plants:X' could not be loaded: RuntimeError: "
+                                         r"calibration file missing"):
+        make_plant("broken_plants:X")
+
+
+def test_an_installed_package_registers_a_model_under_the_entry_point_group(tmp_path, monkeypatch):
+    from ros2_pilco.core.plants import ENTRY_POINT_GROUP, resolve_model
+
+    _user_module(tmp_path, "lab_sim")
+    info = tmp_path / "lab_sim-1.0.dist-info"  # what `pip install` leaves for a package with entry points
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: lab-sim\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text(f"[{ENTRY_POINT_GROUP}]\nleaky_tank = lab_sim:Leaky\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    cls = resolve_model("leaky_tank")
+    assert cls.__name__ == "Leaky" and make_plant("leaky_tank", a=4.0).params == {"a": 4.0, "b": 0.5}
+    with pytest.raises(ValueError, match=r"unknown plant 'leaky'; built-in: .*entry points \(ros2_pilco.plants\): "
+                                         r"leaky_tank; or give module:Class"):
+        resolve_model("leaky")

@@ -150,6 +150,38 @@ BAD = [
     (_set("plant.state_names", ["x", "x"]), "plant.state_names must be unique"),
     (_set("plant.control_dim", 0), "plant.control_dim must be >= 1"),
     (_set("plant.params", {"l": "long"}), "plant.params.l must be a number"),
+    (_set("plant.model", "bad model"), "plant.model must be a model name, module:Class or file.py:Class"),
+    (_set("plant.joints", []), "plant.joints must list the plant's joints"),
+    (_set("plant.joints", [{"name": "cart", "position": "x", "velocity": "x_dot"}]),
+     "plant.joints must place every state; theta_dot, theta belong(s) to no joint"),
+    (_set("plant.joints", [{"name": "a", "position": "x", "velocity": "x_dot"},
+                           {"name": "a", "position": "theta", "velocity": "theta_dot"}]), "plant.joints names must be unique"),
+    (_set("plant.joints", [{"name": "a", "position": "x", "velocity": "x_dot"},
+                           {"name": "b", "position": "theta", "velocity": "x_dot"}]),
+     "plant.joints use the state(s) x_dot more than once"),
+    (_set("plant.joints", [{"name": "a", "position": "x", "velocity": "x_dot"},
+                           {"name": "b", "position": "pole", "velocity": "theta_dot"}]),
+     "plant.joints[1].position must name a state (x, x_dot, theta_dot, theta), got 'pole'"),
+    (_set("plant.joints", [{"name": "a", "position": "x", "velocity": "x_dot"},
+                           {"name": "b", "position": "theta", "velocity": None}]),
+     "plant.joints either every joint or no joint has a velocity state"),
+    (_set("plant.joints", [{"name": "a", "position": "x", "speed": "x_dot"}]), "plant.joints[0].speed is not a known key"),
+    (_set("plant.actuated", ["wheel"]), "plant.actuated[0] must be a joint name (cart_slider, pole_hinge), got 'wheel'"),
+    (_set("plant.actuated", []), "plant.actuated must name 1 joint(s), one per control"),
+    (_set("plant.max_effort", [10.0, 10.0]), "plant.max_effort must give 1 limit(s), one per control"),
+    (_set("plant.max_effort", [0.0]), "plant.max_effort[0] must be > 0"),
+    (_set("plant.max_effort", [5.0]), "controller.u_max (10) exceeds plant.max_effort[0] (5): the policy's "
+                                      "saturation must stay within the actuator limit"),
+    (_set("plant.reset", {"mode": "teleport"}), "plant.reset.mode must be one of simulated, routine, operator"),
+    (_set("plant.reset", {"mode": "routine", "settle_tolerance": [0.1] * 4}), "plant.reset.service is required for "
+                                                                              "reset mode routine"),
+    (_set("plant.reset", {"mode": "routine", "service": "/home"}), "plant.reset.settle_tolerance is required for "
+                                                                   "reset mode routine"),
+    (_set("plant.reset", {"mode": "routine", "service": "/home", "settle_tolerance": [0.1]}),
+     "plant.reset.settle_tolerance must have 4 entries"),
+    (_set("plant.reset", {"mode": "operator", "service": "/home"}), "plant.reset.service is only used by reset mode "
+                                                                    "routine"),
+    (_set("plant.reset", {"mode": "operator", "settle_time": 0.0}), "plant.reset.settle_time must be > 0"),
     (_set("initial_state.mean", [0, 0, 0]), "initial_state.mean must have 4 entries"),
     (_set("initial_state.mean", [0, 0, 0, float("nan")]), "initial_state.mean[3] must be finite"),
     (_set("initial_state.mean", 0.0), "initial_state.mean must be a list"),
@@ -401,3 +433,86 @@ def test_direct_construction_validates() -> None:
         dataclasses.replace(s, initial_state=dataclasses.replace(
             s.initial_state, mean=(0.0,) * 3))
     assert copy.deepcopy(s.to_dict()) == s.to_dict()
+
+
+# --- plants: joints, actuators, limits, reset, external plants --------------------------------
+def _external(**plant) -> dict:
+    raw = _raw("second_order")
+    raw["plant"] = {"name": "my_axis", "model": None, "state_names": ["x", "x_dot"], "control_dim": 1,
+                    "joints": [{"name": "axis_1", "position": "x", "velocity": "x_dot"}],
+                    "actuated": ["axis_1"], "max_effort": [10.0], **plant}
+    return raw
+
+
+def test_the_shipped_simulated_plants_spell_out_the_whole_plant_section() -> None:
+    for name in set(SHIPPED) - {"cartpole_rbf"}:
+        text = (Path(__file__).parents[2] / "ros2_pilco" / "scenarios" / f"{name}.yaml").read_text()
+        plant = yaml.safe_load(text)["plant"]
+        assert {"model", "joints", "actuated", "max_effort", "reset"} <= set(plant), name
+        s = load_scenario(name)
+        assert s.plant.model == name and not s.plant.external and s.plant.reset.mode == "simulated"
+        assert s.plant.max_effort == (s.controller.u_max,)
+    c = load_scenario("cartpole").plant
+    assert [(j.name, j.position, j.velocity) for j in c.joints] == [("cart_slider", "x", "x_dot"),
+                                                                     ("pole_hinge", "theta", "theta_dot")]
+    assert c.actuated == ("cart_slider",)
+
+
+def test_a_plant_section_naming_a_built_in_model_gets_its_joints_limit_and_reset(tmp_path: Path) -> None:
+    raw = _raw("cartpole")
+    raw["plant"] = {"name": "cartpole", "state_names": ["x", "x_dot", "theta_dot", "theta"], "angle_idx": [3],
+                    "control_dim": 1, "params": {}}
+    s = load_scenario(_write(tmp_path, raw))
+    ref = load_scenario("cartpole").plant
+    assert (s.plant.model, s.plant.joints, s.plant.actuated, s.plant.max_effort, s.plant.reset) == \
+        (ref.model, ref.joints, ref.actuated, ref.max_effort, ref.reset)
+    raw["plant"]["state_names"] = ["x", "x_dot", "theta"]
+    raw["plant"]["angle_idx"] = [2]
+    with pytest.raises(ValueError, match=r"plant\.joints is required: state_names do not match the cartpole model"):
+        load_scenario(_write(tmp_path, raw))
+
+
+def test_an_external_plant_needs_no_python_and_resets_by_operator_unless_told(tmp_path: Path) -> None:
+    s = load_scenario(_write(tmp_path, _external(), "robot.yaml"))
+    assert s.plant.external and s.plant.model is None and s.plant.params == {}
+    assert s.plant.reset.mode == "operator" and s.plant.reset.timeout == 0.0
+    r = load_scenario(_write(tmp_path, _external(reset={"mode": "routine", "service": "/robot/home",
+                                                        "settle_tolerance": [0.01, None]}), "robot2.yaml")).plant.reset
+    assert (r.mode, r.service, r.settle_tolerance, r.settle_time, r.timeout) == \
+        ("routine", "/robot/home", (0.01, None), 1.0, 60.0)
+    two = _external(state_names=["q1", "q2", "q1_dot", "q2_dot"], control_dim=2, max_effort=[10.0, 12.0],
+                    joints=[{"name": "j1", "position": "q1", "velocity": "q1_dot"},
+                            {"name": "j2", "position": "q2", "velocity": "q2_dot"}], actuated=["j2", "j1"])
+    two.update(initial_state={"mean": [0.0] * 4, "std": [0.1] * 4},
+               cost={"type": "target", "width": 0.25, "target": [1.0, 0, 0, 0], "weights": [1.0, 0, 0, 0]},
+               success={"window": 1.0, "target": [1.0, None, None, None], "tolerance": [0.1, None, None, None]})
+    two["apilco"]["weights"] = []
+    s = load_scenario(_write(tmp_path, two, "arm.yaml"))
+    assert s.plant.actuated == ("j2", "j1") and s.plant.max_effort == (10.0, 12.0)
+
+
+@pytest.mark.parametrize("plant, message", [
+    ({"max_effort": None}, "plant.max_effort must be a list"),
+    ({"reset": {"mode": "simulated"}}, "plant.reset.mode simulated needs plant.model"),
+    ({"joints": []}, "plant.joints must list the plant's joints (name, position, velocity) for an external plant"),
+])
+def test_external_plant_errors_say_what_a_robot_must_provide(plant: dict, message: str, tmp_path: Path) -> None:
+    raw = _external(**plant)
+    if plant.get("max_effort", 0) is None:
+        del raw["plant"]["max_effort"]
+        message = "plant.max_effort must give 1 limit(s), one per control: the actuators' hard limit"
+    with pytest.raises(ValueError) as err:
+        load_scenario(_write(tmp_path, raw, "robot.yaml"))
+    assert str(err.value).startswith("robot.yaml: ") and message in str(err.value), str(err.value)
+
+
+def test_a_model_file_is_found_beside_the_scenario_that_names_it(tmp_path: Path) -> None:
+    (tmp_path / "models").mkdir()
+    raw = _raw("second_order")
+    raw["plant"]["model"] = "models/axis.py:Axis"
+    s = load_scenario(_write(tmp_path, raw, "axis.yaml"))
+    assert s.plant.model == f"{tmp_path / 'models' / 'axis.py'}:Axis"
+    (tmp_path / "child.yaml").write_text("extends: axis.yaml\nname: child\n")
+    assert load_scenario(tmp_path / "child.yaml").plant.model == s.plant.model
+    raw["plant"]["model"] = "my_package.models:Axis"  # a module on the Python path: left as it is
+    assert load_scenario(_write(tmp_path, raw, "axis2.yaml")).plant.model == "my_package.models:Axis"

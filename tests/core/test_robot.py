@@ -1,0 +1,57 @@
+"""Pure robot-side logic: learning-clock indices, settling, the initial-distribution test."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from ros2_pilco.core.robot import INITIAL_STATE_CONFIDENCE, Settler, initial_state_check, sample_index
+
+DT = 100_000_000
+
+
+def test_sample_index_rounds_to_the_nearest_tick_so_late_ticks_leave_gaps() -> None:
+    assert [sample_index(t, 5, DT) for t in (5, 5 + DT, 5 + DT + 40_000_000, 5 + 2 * DT - 40_000_000)] == [0, 1, 1, 2]
+    assert sample_index(5 + 3 * DT + 49_000_000, 5, DT) == 3  # a tick late by half a period is still that tick
+    assert sample_index(5 + 5 * DT, 5, DT) == 5  # ticks 4 missed: the index jumps
+
+
+def test_settler_needs_a_full_window_within_tolerance_on_the_checked_states() -> None:
+    s = Settler([0.05, None], window=4)
+    for x in (0.5, 0.2, 0.01, 0.02, 0.0):
+        s.add(np.array([x, 100 * x]))
+    assert not s.settled  # 0.2 still in the window
+    s.add(np.array([0.03, -7.0]))  # the unchecked state may do anything
+    assert s.settled
+    np.testing.assert_allclose(s.spread()[0], 0.03)
+    s.clear()
+    assert not s.settled and np.isnan(s.spread()).all()
+    with pytest.raises(ValueError, match="at least one state"):
+        Settler([None, None], window=3)
+    with pytest.raises(ValueError, match="window must be >= 2"):
+        Settler([0.1], window=1)
+    with pytest.raises(ValueError, match="state must have 2 entries"):
+        Settler([0.1, 0.1], window=3).add(np.zeros(3))
+
+
+def test_initial_state_check_is_a_calibrated_chi_square_test_of_the_measured_distribution() -> None:
+    rng = np.random.default_rng(3)
+    mu0, sigma0, noise = np.array([0.0, 1.0, 0.0]), np.diag([0.1, 0.2, 0.05]) ** 2, 0.01
+    cov = sigma0 + noise**2 * np.eye(3)
+    ys = rng.multivariate_normal(mu0, cov, size=20000)
+    results = [initial_state_check(y, mu0, sigma0, noise) for y in ys]
+    rate = 1 - np.mean([ok for ok, _ in results])
+    assert abs(rate - (1 - INITIAL_STATE_CONFIDENCE)) < 0.0008, rate  # 0.1 % flagged, s.e. 0.02 %
+    d2 = np.array([d for _, d in results]) ** 2
+    assert abs(np.mean(d2) - 3.0) < 0.05  # E[chi^2_3] = 3
+    ok, d = initial_state_check(mu0 + np.array([0.5, 0.0, 0.0]), mu0, sigma0, noise)
+    assert not ok and d == pytest.approx(0.5 / np.sqrt(0.01 + 1e-4), rel=1e-6)
+    assert d**2 > chi2.ppf(INITIAL_STATE_CONFIDENCE, 3)
+
+
+def test_a_direction_without_variance_admits_only_round_off() -> None:
+    mu0, sigma0 = np.zeros(2), np.diag([0.01, 0.0])
+    assert initial_state_check(np.array([0.1, 0.0]), mu0, sigma0, 0.0)[0]
+    assert not initial_state_check(np.array([0.0, 1e-3]), mu0, sigma0, 0.0)[0]
+    assert not initial_state_check(np.array([np.nan, 0.0]), mu0, sigma0, 0.0)[0]
