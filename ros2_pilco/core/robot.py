@@ -1,5 +1,6 @@
-"""Pure logic of learning on a robot: the learning clock, settling after a reset, and whether an
-episode's measured initial state belongs to the scenario's initial distribution.
+"""Pure logic of learning on a robot: the learning clock and sample-and-hold of the robot's
+stream, settling after a reset, and whether an episode's measured initial state belongs to the
+scenario's initial distribution.
 
 No ROS here; the bridge node (``nodes/bridge.py``) wires these to topics and services.
 """
@@ -9,6 +10,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from scipy.stats import chi2
@@ -18,13 +20,46 @@ from scipy.stats import chi2
 INITIAL_STATE_CONFIDENCE = 0.999
 
 
-def sample_index(now_ns: int, start_ns: int, dt_ns: int) -> int:
-    """Learning-clock index of a tick at ``now_ns``: ``round((now - start) / dt)``.
+#: A timer callback this close before a sample's time takes that sample (timers fire a hair early).
+TICK_MARGIN_NS = 2_000_000
 
-    A late tick keeps its own index (a missed tick leaves a gap in the stamps, which the
-    recorder sees), so a sample's stamp ``k dt`` is always within dt/2 of when it was taken.
+
+def due_samples(now_ns: int, start_ns: int, dt_ns: int, last: int, max_catch_up: int) -> range:
+    """Learning-clock indices k whose time ``start + k dt`` has come and that are newer than ``last``.
+
+    A timer callback that runs late takes every sample it owes (each from the robot state held
+    at that sample's own time, :class:`History`), up to the newest ``max_catch_up``; older ones
+    are left out, a gap the recorder sees.
     """
-    return int(round((int(now_ns) - int(start_ns)) / int(dt_ns)))
+    k = (int(now_ns) - int(start_ns) + TICK_MARGIN_NS) // int(dt_ns)
+    return range(max(int(last) + 1, k - int(max_catch_up) + 1), k + 1)
+
+
+class History:
+    """Time-tagged values, oldest first; :meth:`at` holds the newest one at or before a time
+    (sample-and-hold). Times never decrease (a value tagged earlier than the last is tagged
+    with the last time)."""
+
+    def __init__(self, maxlen: int) -> None:
+        self._items: deque[tuple[int, Any]] = deque(maxlen=int(maxlen))
+
+    def add(self, t_ns: int, value: Any) -> None:
+        if self._items and t_ns < self._items[-1][0]:
+            t_ns = self._items[-1][0]
+        self._items.append((int(t_ns), value))
+
+    def at(self, t_ns: int) -> tuple[int, Any] | None:
+        """(time, value) of the newest entry at or before ``t_ns``, or None."""
+        for item in reversed(self._items):
+            if item[0] <= t_ns:
+                return item
+        return None
+
+    def newest(self) -> tuple[int, Any] | None:
+        return self._items[-1] if self._items else None
+
+    def __len__(self) -> int:
+        return len(self._items)
 
 
 def initial_state_check(y0: np.ndarray, mu0: np.ndarray, sigma0: np.ndarray, noise_std: float,

@@ -8,19 +8,22 @@ effort ignored) and writes ``std_msgs/Float64MultiArray`` on ``robot.command_top
 efforts of the scenario's ``plant.actuated`` joints in order, as a forward command
 controller takes them.
 
-Learning side, the plant node's contract (``conversions``): every dt on the node's clock
-(ROS time, so sim time too) the newest robot state becomes sample k = round((t - t0) / dt) on
-``joint_states`` (stamp k dt, an exact multiple of dt; a missed tick leaves a gap), with
+Learning side, the plant node's contract (``conversions``): sample k of the learning clock
+(node clock, ROS time, so sim time too) is the robot state held at t_k = t0 + k dt, the newest
+one the middleware had received by then (``core.robot.History``: a timer callback that runs
+late still takes each sample it owes at its own time, ``core.robot.due_samples``); it is
+published on ``joint_states`` with stamp k dt (an exact multiple of dt) and on
 ``plant/sample_index``. Its ``effort`` is the last command the bridge sent the robot before
-the sample, i.e. the command applied over the step that ended there; empty on an episode's
-first sample. ``effort_command`` from the controller is forwarded as it arrives, clamped to
-the hard actuator limit ``max_effort`` (read-only, ``core.limits``).
+t_k, i.e. the command applied over the step that ended there; empty on an episode's first
+sample. ``effort_command`` from the controller is forwarded as it arrives, clamped to the
+hard actuator limit ``max_effort`` (read-only, ``core.limits``).
 
 Stopping ("stop commanding", ``stop_action``: ``zero`` sends zero effort every dt, ``hold``
-sends nothing, so a forward command controller keeps its last command): when the newest
-robot state is older than ``stale_timeout`` (stale: no sample is published, the recorder
-sees the gap), when no ``effort_command`` came for ``command_timeout`` s, and when a reset
-begins. Commands arriving meanwhile are dropped (counted).
+sends nothing, so a forward command controller keeps its last command): when the robot state
+held at a sample's time is older than ``stale_timeout`` (stale: no sample is published, the
+recorder sees the gap, and the first sample after it starts a new episode), when no
+``effort_command`` came for ``command_timeout`` s, and when a reset begins. Commands arriving
+meanwhile are dropped (counted).
 
 Reset (``plant/reset``, ros2_pilco_msgs/ResetEpisode), by ``reset.mode``: ``routine`` calls
 the robot's ``std_srvs/Trigger`` homing service ``reset.service``, then waits until every
@@ -52,7 +55,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt64MultiArray
 from std_srvs.srv import Trigger
 
-from ros2_pilco.core.robot import Settler, initial_state_check, sample_index
+from ros2_pilco.core.robot import History, Settler, due_samples, initial_state_check
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.params import (ParameterError, ParamSpec, ParamWatcher, declare, declare_max_effort,
                                      declare_scenario)
@@ -61,6 +64,7 @@ from ros2_pilco_msgs.srv import ResetEpisode
 
 RESET_MODES = ("routine", "operator")
 STOP_ACTIONS = ("zero", "hold")
+MAX_CATCH_UP = 10  # samples a late timer callback still takes (older ones are left out: a gap)
 
 
 class ResetFailed(Exception):
@@ -70,7 +74,6 @@ class ResetFailed(Exception):
 @dataclass
 class RobotSample:
     state: np.ndarray  # [D]
-    clock_ns: int  # node clock when it arrived
     wall_ns: int  # wall clock when the middleware received it
 
 
@@ -99,7 +102,7 @@ class BridgeNode(Node):
                       "controller, std_msgs/Float64MultiArray of the actuated joints' efforts (read-only)",
                       read_only=True),
             ParamSpec("stale_timeout", max(0.1, 2.0 * scn.dt), "s: a robot state older than this is stale: no "
-                      "sample, stop commanding (read-only)", 1e-3, 3600.0, read_only=True),
+                      "sample, stop commanding (read-only; default 2 dt, at least 0.1)", 1e-3, 3600.0, read_only=True),
             ParamSpec("command_timeout", 0.5, "s without effort_command before the bridge stops commanding "
                       "(0: never; read-only)", 0.0, 3600.0, read_only=True),
             ParamSpec("stop_action", "zero", "stop commanding means: zero (send zero effort every dt) or hold "
@@ -138,13 +141,13 @@ class BridgeNode(Node):
             self.settler = None
 
         self.lock = threading.Lock()
-        self.latest: RobotSample | None = None
+        self.robot = History(maxlen=4096)  # RobotSample by node-clock time of receipt
+        self.sent = History(maxlen=256)  # commands sent to the robot by node-clock time
         self.t0_ns = self.get_clock().now().nanoseconds
-        self.tick_k = -1  # index of the last tick
+        self.tick_k = 0  # the newest sample index taken (or left out)
         self.k = -1  # index of the last published sample
         self.episode = -1
         self.episode_start = True  # the next published sample starts an episode
-        self.sent: np.ndarray | None = None  # the last command sent to the robot
         self.last_cmd_wall = time.monotonic()
         self.stale = True
         self.stale_since: float | None = None
@@ -152,6 +155,8 @@ class BridgeNode(Node):
         self.reset_state = "idle"  # idle | stopping | homing | settling | waiting_for_operator | starting
         self.confirmed = threading.Event()
         self.started = threading.Event()
+        self.closing = threading.Event()
+        self.in_reset = threading.Event()  # a reset callback is running
         self.started_sample: tuple[int, int, np.ndarray] | None = None
         self.counts = {"samples": 0, "robot_states": 0, "rejected_robot_states": 0, "stale_ticks": 0,
                        "commands_forwarded": 0, "rejected_commands": 0, "dropped_commands": 0,
@@ -193,13 +198,15 @@ class BridgeNode(Node):
             self.get_logger().warning(f"rejected robot state #{self.counts['rejected_robot_states']}: {e}",
                                       throttle_duration_sec=5.0)
             return
-        received = info.get("received_timestamp") if isinstance(info, dict) else None
-        self.latest = RobotSample(y, self.get_clock().now().nanoseconds, int(received or time.time_ns()))
+        wall = time.time_ns()
+        received = int((info.get("received_timestamp") if isinstance(info, dict) else None) or wall)
+        # node-clock time the middleware received it: the callback's own delay taken off
+        self.robot.add(self.get_clock().now().nanoseconds - max(0, wall - received), RobotSample(y, received))
         self.counts["robot_states"] += 1
 
     def _send(self, u: np.ndarray) -> None:
         self.pub_robot.publish(conv.command_msg(u))
-        self.sent = u
+        self.sent.add(self.get_clock().now().nanoseconds, u)
 
     def _stop_commanding(self, why: str) -> None:
         """Apply ``stop_action`` once: zero effort, or nothing (the robot keeps its last command)."""
@@ -238,14 +245,26 @@ class BridgeNode(Node):
 
     def _tick(self) -> None:
         now = self.get_clock().now().nanoseconds
-        k = sample_index(now, self.t0_ns, self.dt_ns)
-        if k <= self.tick_k:  # an early timer callback: this sample is taken already
-            return
-        self.tick_k = k
-        s = self.latest
-        if s is None or now - s.clock_ns > self.stale_ns:
-            self._on_stale(s)
-            return
+        due = due_samples(now, self.t0_ns, self.dt_ns, self.tick_k, MAX_CATCH_UP)
+        if not due:
+            return  # an early timer callback
+        self.tick_k = due[-1]
+        stale = False
+        for k in due:
+            stale = not self._take(k) or stale
+        if stale and self.reset_state in ("idle", "starting"):  # in homing or an operator's reset the robot is theirs
+            self._stop_commanding("robot state stale")
+        elif self.reset_state == "idle":
+            self._watchdog()
+
+    def _take(self, k: int) -> bool:
+        """Sample k from the robot state held at its time; False if that state is stale."""
+        t = self.t0_ns + k * self.dt_ns
+        held = self.robot.at(t)
+        if held is None or t - held[0] > self.stale_ns:
+            self._on_stale(None if held is None else t - held[0])
+            return False
+        s: RobotSample = held[1]
         if self.stale:
             self.stale = False
             self.episode_start = True  # continuity with the samples before the gap is lost
@@ -254,22 +273,21 @@ class BridgeNode(Node):
         state = self.reset_state
         if state == "settling" and self.settler is not None:
             self.settler.add(s.state)
-        if state not in ("idle", "starting"):
-            return  # no samples while the reset owns the robot
-        if state == "idle":
-            self._watchdog()
-        self._publish_sample(k, s)
-        if state == "starting":
-            self.started_sample = (self.episode, k, s.state)
-            self.started.set()
+        if state in ("idle", "starting"):  # no samples while a reset owns the robot
+            self._publish_sample(k, t, s)
+            if state == "starting" and not self.started.is_set():
+                self.started_sample = (self.episode, k, s.state)
+                self.started.set()
+        return True
 
-    def _publish_sample(self, k: int, s: RobotSample) -> None:
+    def _publish_sample(self, k: int, t: int, s: RobotSample) -> None:
         effort = None
         if self.episode_start:
             self.episode += 1
             self.episode_start = False
         else:
-            effort = self.sent if self.sent is not None else np.zeros(self.jm.control_dim)
+            cmd = self.sent.at(t)
+            effort = cmd[1] if cmd is not None else np.zeros(self.jm.control_dim)
         stamp = k * self.dt_ns
         self.pub_state.publish(conv.joint_state_msg(self.jm, s.state, stamp, effort))
         self.pub_index.publish(conv.sample_index_msg(k, self.episode, stamp))
@@ -277,17 +295,15 @@ class BridgeNode(Node):
         self.counts["samples"] += 1
         self.lat_state.append(max(0.0, (time.time_ns() - s.wall_ns) * 1e-9))
 
-    def _on_stale(self, s: RobotSample | None) -> None:
+    def _on_stale(self, age_ns: int | None) -> None:
         self.counts["stale_ticks"] += 1
         if not self.stale:
             self.stale = True
             self.stale_since = time.monotonic()
-            age = (self.get_clock().now().nanoseconds - s.clock_ns) * 1e-9 if s is not None else math.inf
-            self.last_error = f"robot state stale (newest {age:.3f} s old)"
+            self.last_error = f"robot state stale (newest {age_ns * 1e-9:.3f} s old)" if age_ns is not None \
+                else "robot state stale"
             self.get_logger().warning(f"{self.last_error}, stale_timeout {self.params.values['stale_timeout']:g} s: "
                                       "no samples, stop commanding")
-        if self.reset_state in ("idle", "starting"):  # during homing or an operator's reset the robot is theirs
-            self._stop_commanding("robot state stale")
 
     def _watchdog(self) -> None:
         timeout = self.params.values["command_timeout"]
@@ -307,6 +323,7 @@ class BridgeNode(Node):
                 response.message = f"a reset is already in progress ({self.reset_state})"
                 return response
             self.reset_state = "stopping"
+        self.in_reset.set()
         v = self.params.values
         why = f" ({request.reason})" if request.reason else ""
         self.get_logger().info(f"reset{why}: {v['reset.mode']}")
@@ -341,11 +358,14 @@ class BridgeNode(Node):
         finally:
             self.last_cmd_wall = time.monotonic()  # the command timeout counts from the episode start
             self.reset_state = "idle"
+            self.in_reset.clear()
         return response
 
     def _wait(self, done, deadline: float) -> bool:
         while not done():
-            if time.monotonic() > deadline or not self.context.ok():
+            if self.closing.is_set():
+                raise ResetFailed("the bridge is shutting down")
+            if time.monotonic() > deadline:
                 return False
             time.sleep(0.005)
         return True
@@ -382,7 +402,9 @@ class BridgeNode(Node):
         self.get_logger().warning(prompt)
         last = time.monotonic()
         while not self.confirmed.wait(0.05):
-            if time.monotonic() > deadline or not self.context.ok():
+            if self.closing.is_set():
+                raise ResetFailed("the bridge is shutting down")
+            if time.monotonic() > deadline:
                 raise ResetFailed("the operator did not confirm within reset.timeout")
             if time.monotonic() - last > 30.0:
                 self.get_logger().warning(prompt)
@@ -398,6 +420,13 @@ class BridgeNode(Node):
         response.success = True
         response.message = f"confirmed: episode {self.episode + 1} starts at the next sample"
         return response
+
+    def close(self) -> None:
+        """End a reset in progress (answered as failed) before the node goes (called by run_node)."""
+        self.closing.set()
+        deadline = time.monotonic() + 2.0
+        while self.in_reset.is_set() and time.monotonic() < deadline:
+            time.sleep(0.01)
 
     # ---------------------------------------------------------------- reporting
     def _publish_diagnostics(self) -> None:

@@ -6,15 +6,28 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from ros2_pilco.core.robot import INITIAL_STATE_CONFIDENCE, Settler, initial_state_check, sample_index
+from ros2_pilco.core.robot import INITIAL_STATE_CONFIDENCE, History, Settler, due_samples, initial_state_check
 
 DT = 100_000_000
 
 
-def test_sample_index_rounds_to_the_nearest_tick_so_late_ticks_leave_gaps() -> None:
-    assert [sample_index(t, 5, DT) for t in (5, 5 + DT, 5 + DT + 40_000_000, 5 + 2 * DT - 40_000_000)] == [0, 1, 1, 2]
-    assert sample_index(5 + 3 * DT + 49_000_000, 5, DT) == 3  # a tick late by half a period is still that tick
-    assert sample_index(5 + 5 * DT, 5, DT) == 5  # ticks 4 missed: the index jumps
+def test_due_samples_are_those_whose_time_has_come_and_a_late_tick_takes_all_it_owes() -> None:
+    t0 = 5
+    assert list(due_samples(t0 + DT - 1_000_000, t0, DT, 0, 10)) == [1]  # 1 ms early: within the margin
+    assert list(due_samples(t0 + DT - 3_000_000, t0, DT, 0, 10)) == []  # 3 ms early: not yet
+    assert list(due_samples(t0 + DT + 90_000_000, t0, DT, 0, 10)) == [1]  # late, but sample 2 is not due
+    assert list(due_samples(t0 + 4 * DT + 10, t0, DT, 1, 10)) == [2, 3, 4]  # a late tick catches up
+    assert list(due_samples(t0 + 4 * DT, t0, DT, 4, 10)) == []  # taken already
+    assert list(due_samples(t0 + 30 * DT, t0, DT, 4, 10)) == list(range(21, 31))  # too late: a gap
+
+
+def test_history_holds_the_newest_value_at_or_before_a_time() -> None:
+    h = History(maxlen=3)
+    assert h.at(10) is None and h.newest() is None
+    for t, v in ((10, "a"), (20, "b"), (15, "c"), (40, "d")):
+        h.add(t, v)
+    assert len(h) == 3 and h.at(19) is None  # (10, "a") dropped by maxlen
+    assert h.at(20) == (20, "c") and h.at(39) == (20, "c") and h.at(1000) == (40, "d")  # "c" tagged 20
 
 
 def test_settler_needs_a_full_window_within_tolerance_on_the_checked_states() -> None:

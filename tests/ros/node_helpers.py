@@ -139,3 +139,64 @@ def model_msg_for(post, state_dim: int, action_dim: int, angle_idx=(), sigma_pi:
               "log_sn": post.log_sn}
     meta = {"state_dim": state_dim, "action_dim": action_dim, "angle_idx": list(angle_idx), "sigma_pi": sigma_pi}
     return conv.model_msg(arrays, meta, session=session, trial=trial)
+
+
+ROBOT_STATE_TOPIC = "/test_robot/joint_states"  # tests/ros/robot_sim.py
+ROBOT_COMMAND_TOPIC = "/test_robot/effort_controller/commands"
+
+
+def axis_scenario(tmp: Path, name: str = "lab_axis", **overrides: Any) -> Path:
+    """The test robot's linear axis (tests/ros/robot_sim.py) as an external plant: no Python, its
+    joint picked out of the robot's JointState, homed by its Trigger service. Dotted-key overrides."""
+    text = f"""
+name: {name}
+description: A linear axis on the lab's test robot, moved from rest to x = 1.
+seed: 0
+plant:
+  name: {name}
+  model: null                   # a robot: no simulation
+  state_names: [x, x_dot]
+  angle_idx: []
+  control_dim: 1
+  joints:
+    - {{name: linear_axis, position: x, velocity: x_dot}}
+  actuated: [linear_axis]
+  max_effort: [10.0]
+  reset:
+    mode: routine
+    service: /test_robot/home
+    settle_time: 0.5
+    settle_tolerance: [0.05, 0.1]
+    timeout: 20.0
+dt: 0.1
+trial_duration: 4.0
+initial_state: {{mean: [0.0, 0.0], std: [0.1, 0.1]}}
+cost: {{type: target, width: 0.25, target: [1.0, 0.0], weights: [1.0, 1.0]}}
+controller: {{type: rbf, num_basis: 5, u_max: 10.0}}
+noise: {{kind: gaussian, std: 0.01}}
+learning:
+  initial_random_trials: 1
+  max_trials: 5
+  gp_train_iters: 100
+  gp_restarts: 0
+  policy_iters: 30
+success: {{window: 1.0, target: [1.0, 0.0], tolerance: [0.1, 0.2]}}
+"""
+    data = yaml.safe_load(text)
+    for k, v in overrides.items():
+        node = data
+        *parents, leaf = k.split(".")
+        for p in parents:
+            node = node[p]
+        node[leaf] = v
+    path = tmp / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    load_scenario(path)
+    return path
+
+
+def bridge_params(scenario: Path, **extra: Any) -> dict[str, Any]:
+    """The bridge to the test robot; a stale timeout generous enough for a Python driver on a
+    loaded CI machine (its 50 Hz stream has gaps of 0.1-0.2 s when the learner compiles)."""
+    return {"scenario": str(scenario), "robot.state_topic": ROBOT_STATE_TOPIC,
+            "robot.command_topic": ROBOT_COMMAND_TOPIC, "stale_timeout": 0.5, **extra}

@@ -1,0 +1,200 @@
+"""The robot bridge over real DDS, against a stand-in robot in its own process (robot_sim.py):
+sampling on the learning clock, the joint_states contract, forwarding with the hard limit,
+stopping on stale state and on a command timeout, routine and operator resets."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, UInt64MultiArray
+
+from ros2_pilco.core.scenario import load_scenario
+from ros2_pilco.nodes import conversions as conv
+from ros2_pilco.nodes.learner import load_trial
+from ros2_pilco_msgs.msg import LearnerStatus
+from ros2_pilco_msgs.srv import ResetEpisode
+from tests.ros.harness import wait_until
+from tests.ros.node_helpers import (NS, ROBOT_COMMAND_TOPIC, ROBOT_STATE_TOPIC, axis_scenario, bridge_params, diag,
+                                    set_params, start_node)
+
+DT_NS = 100_000_000
+
+
+def _stamp(m) -> int:
+    return conv.ns_from_stamp(m.header.stamp)
+
+
+def _set_robot(ros, **values) -> None:
+    req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+    assert all(r.successful for r in ros.call(SetParameters, "/test_robot/set_parameters", req).results)
+
+
+class ProbeController:
+    """Answers every joint_states sample with the next value of ``values`` on effort_command."""
+
+    def __init__(self, ros, values):
+        self.pub = ros.node.create_publisher(Float64MultiArray, f"{NS}/effort_command", conv.SENSOR_QOS)
+        self.values, self.i = list(values), 0
+        self.sent: dict[int, float] = {}  # sample stamp -> the command answering it
+        self.on = threading.Event()
+        self.on.set()
+        ros.node.create_subscription(JointState, f"{NS}/joint_states", self._answer, conv.SENSOR_QOS)
+
+    def _answer(self, msg: JointState) -> None:
+        if self.on.is_set():
+            u = self.values[self.i % len(self.values)]
+            self.i += 1
+            self.sent[_stamp(msg)] = u
+            self.pub.publish(conv.command_msg(np.array([u])))
+
+
+def test_bridge_contract_limit_stale_state_command_timeout_and_routine_reset(ros, tmp_path):
+    scn_path = axis_scenario(tmp_path)
+    scn = load_scenario(scn_path)
+    jm = conv.JointMap.for_scenario(scn)
+    robot = ros.start("robot", python_module="tests.ros.robot_sim")
+    robot_states = ros.subscribe(JointState, ROBOT_STATE_TOPIC, conv.ROBOT_STATE_QOS)
+    robot_cmds = ros.subscribe(Float64MultiArray, ROBOT_COMMAND_TOPIC, conv.ROBOT_COMMAND_QOS)
+    states = ros.subscribe(JointState, f"{NS}/joint_states", conv.SENSOR_QOS)
+    index = ros.subscribe(UInt64MultiArray, f"{NS}/plant/sample_index", conv.SENSOR_QOS)
+    diags = ros.subscribe(DiagnosticArray, "/diagnostics", conv.STATUS_QOS)
+    bridge = start_node(ros, "bridge", params=bridge_params(scn_path, command_timeout=0.5, diagnostics_period=0.2))
+    probe = ProbeController(ros, [3.0, -2.0, 1e6, 0.5, -1e6])
+    wait_until(lambda: ros.node.count_subscribers(f"{NS}/effort_command") >= 1, 30, "the bridge's subscription")
+    first = len(states.wait_for(1, timeout=30))
+    msgs = states.wait_for(first + 60, timeout=30)[first:first + 60]
+
+    # the joint_states contract: the scenario's joints only, stamps k dt, one sample per dt
+    assert all(list(m.name) == ["linear_axis"] and len(m.position) == len(m.velocity) == 1 for m in msgs)
+    stamps = np.array([_stamp(m) for m in msgs])
+    steps = np.diff(stamps)
+    assert np.all(stamps % DT_NS == 0) and np.all(steps > 0) and np.all(steps % DT_NS == 0)
+    assert np.mean(steps == DT_NS) > 0.9, steps  # a tick late by more than dt / 2 leaves a gap
+    wall = states.stamps[first + 59] - states.stamps[first]
+    assert abs(wall / ((stamps[-1] - stamps[0]) * 1e-9) - 1) < 0.05, "the learning clock keeps wall time"
+    idx = {int(m.data[2]): int(m.data[0]) for m in index.snapshot()}
+    assert all(idx[s] == s // DT_NS for s in stamps if s in idx)
+    # each sample is a state the robot measured (the newest before the tick), noise and all
+    measured = {round(m.position[list(m.name).index("linear_axis")], 12) for m in robot_states.snapshot()}
+    assert all(round(m.position[0], 12) in measured for m in msgs)
+    # effort = the command the bridge sent over the step that ended at the sample, clamped: the
+    # answer to the sample before, or, when that answer came after the sample's time (a loaded
+    # machine), the newest one sent before it
+    clamp = {3.0: 3.0, -2.0: -2.0, 1e6: 10.0, 0.5: 0.5, -1e6: -10.0}
+    answers = [clamp[probe.sent[a]] if a in probe.sent else None for a in stamps]
+    exact, recent = [], []
+    for i, b in enumerate(msgs[1:], start=1):
+        if len(b.effort) and answers[i - 1] is not None:
+            exact.append(b.effort[0] == answers[i - 1])
+            recent.append(b.effort[0] in answers[max(0, i - 4):i])
+    assert len(exact) >= 50 and np.mean(exact) > 0.5 and all(recent), (exact, recent)
+    assert all(abs(m.effort[0]) <= 10.0 for m in msgs if len(m.effort))
+    sent_to_robot = [v for m in robot_cmds.snapshot() for v in m.data]
+    assert max(np.abs(sent_to_robot)) == 10.0 and 10.0 in sent_to_robot and -10.0 in sent_to_robot
+
+    # the robot's driver stops publishing: no samples, zero effort every dt, diagnostics say stale
+    seen = len(diag(diags, f"{NS}/bridge"))
+    _set_robot(ros, publish=False)
+    last = _stamp(states.wait_for(1)[-1])
+    wait_until(lambda: [d for d in diag(diags, f"{NS}/bridge")[seen:] if d["stale"] == "True"], 10,
+               "stale diagnostics")
+    n_cmd = len(robot_cmds)
+    robot_cmds.wait_for(n_cmd + 5, timeout=10)
+    assert all(list(m.data) == [0.0] for m in robot_cmds.snapshot()[n_cmd + 1:n_cmd + 5])
+    n_states = len(states)
+    time.sleep(1.0)
+    assert len(states) <= n_states + 1, "no samples while the state is stale"
+    _set_robot(ros, publish=True)
+    resumed = states.wait_for(1, timeout=10, where=lambda m: _stamp(m) > last + 10 * DT_NS)[0]
+    assert list(resumed.effort) == [], "the gap ends the episode: the next sample starts a new one"
+    assert "robot state stale" in bridge.output() and "robot state is fresh again" in bridge.output()
+
+    # the controller goes quiet: after command_timeout the bridge sends zero effort every dt
+    timeouts = bridge.output().count("no effort_command for 0.5 s: stop commanding (zero)")
+    states.wait_for(len(states) + 3, timeout=10)  # commands flow again since the stale period
+    probe.on.clear()
+    wait_until(lambda: bridge.output().count("no effort_command for 0.5 s: stop commanding (zero)") > timeouts,
+               10, "the command timeout")
+    quiet = states.wait_for(len(states) + 3, timeout=10)[-2:]
+    assert all(list(m.effort) == [0.0] for m in quiet) and list(robot_cmds.last().data) == [0.0], \
+        ([list(m.effort) for m in quiet], list(robot_cmds.last().data))
+
+    # a routine reset: homing, settling, then the episode's first sample (empty effort) is answered
+    probe.values, probe.i = [5.0], 0
+    probe.on.set()
+    wait_until(lambda: abs(states.last().position[0]) > 1.0, 20, "the axis pushed away from home")
+    t0 = time.monotonic()
+    reply = ros.call(ResetEpisode, f"{NS}/plant/reset", ResetEpisode.Request(reason="test"), timeout=30)
+    took = time.monotonic() - t0
+    assert reply.success, reply.message
+    episode, k0, stamp0 = conv.episode_from_response(reply, DT_NS)
+    start = states.wait_for(1, where=lambda m: _stamp(m) == stamp0)[0]
+    assert list(start.effort) == [] and list(start.position) == [reply.initial_state[0]]
+    assert abs(reply.initial_state[0]) < 0.05 and reply.initial_state_in_distribution, reply
+    before = [m for m in states.snapshot() if _stamp(m) < stamp0]
+    assert stamp0 - _stamp(before[-1]) >= 5 * DT_NS, "no samples while the robot homed and settled"
+    assert "homing to x = 0 started" in robot.output() and episode >= 2 and 0.5 < took < 15, (episode, took)
+    after = states.wait_for(3, where=lambda m: _stamp(m) > stamp0)
+    assert [len(m.effort) for m in after[:3]] == [1, 1, 1]
+
+    # everything that bounds what reaches the robot is fixed at start-up
+    for name, value in (("max_effort", [1e6]), ("stop_action", "hold"), ("command_timeout", 0.0),
+                        ("stale_timeout", 100.0)):
+        res = set_params(ros, "bridge", **{name: value})[0]
+        assert not res.successful and "read-only" in res.reason, (name, res.reason)
+
+    d = wait_until(lambda: [v for v in diag(diags, f"{NS}/bridge") if int(v["resets"]) >= 1
+                            and v["reset_state"] == "idle"], 10, "diagnostics after the reset")[-1]
+    assert int(d["clamped_commands"]) >= 10 and int(d["stale_ticks"]) >= 5 and d["resets_failed"] == "0"
+    figures = {k: float(d[k]) for k in ("latency_command_ms_p50", "latency_command_ms_p99",
+                                        "latency_state_ms_p50", "latency_state_ms_p99")}
+    print("bridge latency: " + json.dumps(figures))
+    assert 0 < figures["latency_command_ms_p50"] <= figures["latency_command_ms_p99"]
+    assert 0 < figures["latency_state_ms_p50"] <= figures["latency_state_ms_p99"]
+    assert bridge.stop() == 0, bridge.output()
+    assert robot.stop() == 0, robot.output()
+    assert "beyond the hardware limit" not in robot.output()
+
+
+def test_operator_reset_waits_for_a_person_and_the_learner_shows_it(ros, tmp_path):
+    scn_path = axis_scenario(tmp_path, **{"plant.reset": {"mode": "operator"}})
+    robot = ros.start("robot", python_module="tests.ros.robot_sim")
+    bridge = start_node(ros, "bridge", params=bridge_params(scn_path, diagnostics_period=0.2))
+    diags = ros.subscribe(DiagnosticArray, "/diagnostics", conv.STATUS_QOS)
+    status = ros.subscribe(LearnerStatus, f"{NS}/learner/status", conv.STATUS_QOS)
+    common = {"scenario": str(scn_path)}
+    ctrl = start_node(ros, "controller", params=common)
+    learner = start_node(ros, "learner", params={**common, "data_dir": str(tmp_path / "data"), "max_trials": 0,
+                                                 "status_period": 0.2})
+    waiting = status.wait_for(1, timeout=90, where=lambda m: m.phase == "waiting_for_reset")[-1]
+    assert waiting.session == 1 and "operator reset: confirm with `ros2-pilco confirm-reset`" in waiting.message
+    wait_until(lambda: [d for d in diag(diags, f"{NS}/bridge") if d["reset_state"] == "waiting_for_operator"], 10,
+               "the bridge waiting for the operator")
+    assert "reset: waiting for the operator to bring the robot to its initial state" in bridge.output()
+    time.sleep(2.0)
+    assert status.last().phase == "waiting_for_reset", "nothing moves until someone confirms"
+
+    confirm = ros.start("confirm", "ros2-pilco", "confirm-reset")
+    wait_until(lambda: not confirm.alive(), 60, "confirm-reset")
+    assert confirm.stop() == 0 and "confirmed: episode" in confirm.output(), confirm.output()
+    done = status.wait_for(1, timeout=60, where=lambda m: m.phase == "operating")[-1]
+    assert done.trial == 1 and len(done.trial_costs) == 1
+    phases = [m.phase for m in status.snapshot()]
+    assert phases.index("waiting_for_reset") < phases.index("random_trial", phases.index("waiting_for_reset"))
+    obs, act, meta = load_trial(tmp_path / "data" / "trials" / "s001_t000_random.npz")
+    assert obs.shape == (41, 2) and act.shape == (40, 1) and np.all(np.abs(act) <= 10.0) and np.std(act) > 1.0
+    # the random trial was driven through the bridge: the axis moved
+    assert np.ptp(obs[:, 0]) > 0.1
+
+    again = ros.start("confirm2", "ros2-pilco", "confirm-reset")
+    wait_until(lambda: not again.alive(), 60, "confirm-reset")
+    assert again.stop() == 1 and "no reset is waiting for confirmation (reset state: idle)" in again.output()
+    for p in (learner, ctrl, bridge, robot):
+        assert p.stop() == 0, p.output()
