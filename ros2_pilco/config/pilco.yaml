@@ -107,6 +107,8 @@
     robot.state_topic: /joint_states   # the robot driver's sensor_msgs/JointState, any rate (joint_state_broadcaster)
     robot.command_topic: /effort_controller/commands  # forward command controller: Float64MultiArray of the
                                   # efforts of plant.actuated, in that order
+    robot.stamp_source: header    # when a robot state was measured: header (the driver's stamp, same clock as
+                                  # this node; unstamped messages by receipt) | receipt (when it arrived)
     command_timeout: 0.5          # s without effort_command before the bridge stops commanding; 0.0: never
     stop_action: zero             # stop commanding = zero (zero effort every dt) | hold (send nothing: the robot's
                                   # controller keeps its last command); on stale state, command timeout, reset

@@ -55,6 +55,25 @@ class History:
                 return item
         return None
 
+    def mean_over(self, t0_ns: int, t1_ns: int) -> np.ndarray | None:
+        """Time average over [t0, t1] of the (numeric) value held at each instant; None if nothing
+        was held at t0. A held command that changed during a control step is weighted by how
+        long each value was in force."""
+        start = self.at(t0_ns)
+        if start is None or t1_ns <= t0_ns:
+            return None if start is None else np.asarray(start[1], dtype=float)
+        total = np.zeros_like(np.asarray(start[1], dtype=float))
+        t, value = t0_ns, np.asarray(start[1], dtype=float)
+        for ti, vi in self._items:
+            if ti <= t0_ns:
+                continue
+            if ti >= t1_ns:
+                break
+            total += value * (ti - t)
+            t, value = ti, np.asarray(vi, dtype=float)
+        total += value * (t1_ns - t)
+        return total / (t1_ns - t0_ns)
+
     def newest(self) -> tuple[int, Any] | None:
         return self._items[-1] if self._items else None
 

@@ -9,12 +9,16 @@ efforts of the scenario's ``plant.actuated`` joints in order, as a forward comma
 controller takes them.
 
 Learning side, the plant node's contract (``conversions``): sample k of the learning clock
-(node clock, ROS time, so sim time too) is the robot state held at t_k = t0 + k dt, the newest
-one the middleware had received by then (``core.robot.History``: a timer callback that runs
-late still takes each sample it owes at its own time, ``core.robot.due_samples``); it is
-published on ``joint_states`` with stamp k dt (an exact multiple of dt) and on
-``plant/sample_index``. Its ``effort`` is the last command the bridge sent the robot before
-t_k, i.e. the command applied over the step that ended there; empty on an episode's first
+(node clock, ROS time, so sim time too) is the robot state held at t_k = t0 + k dt: the newest
+one measured by then (``robot.stamp_source``: the driver's header stamp, or when the message
+arrived), taken once the first state after t_k has arrived (``core.robot.History``; a timer
+callback that runs late still takes each sample it owes at its own time,
+``core.robot.due_samples``); it is published on ``joint_states`` with stamp k dt (an exact
+multiple of dt) and on
+``plant/sample_index``. Its ``effort`` is the command the bridge applied over the step that
+ended there: the time average of what it had sent the robot between t_{k-1} and t_k (the
+answer to sample k-1, and the command before it for as long as that answer took to arrive;
+before its first command the bridge counts the robot's as zero); empty on an episode's first
 sample. ``effort_command`` from the controller is forwarded as it arrives, clamped to the
 hard actuator limit ``max_effort`` (read-only, ``core.limits``).
 
@@ -33,9 +37,11 @@ checked state changed by at most ``reset.settle_tolerance`` over ``reset.settle_
 the next one starts the episode, and the answer names it, with its measured state and
 whether that lies in the scenario's initial distribution.
 
-Diagnostics on ``/diagnostics``: counters, reset state, and the latency the bridge adds
-(command: controller's message received -> robot command published; state: robot sample
-received -> published on ``joint_states``, which includes waiting for the tick).
+Diagnostics on ``/diagnostics``: counters, reset state, and the latency the bridge adds:
+``latency_command_ms_*`` (the controller's command received -> the robot's published),
+``latency_sample_ms_*`` (a sample's time t_k -> the sample published, which includes waiting
+for the robot's next state) and ``latency_state_ms_*`` (the robot state measured -> published
+as a sample; includes the driver's own period and transport).
 """
 
 from __future__ import annotations
@@ -65,6 +71,7 @@ from ros2_pilco_msgs.srv import ResetEpisode
 RESET_MODES = ("routine", "operator")
 STOP_ACTIONS = ("zero", "hold")
 MAX_CATCH_UP = 10  # samples a late timer callback still takes (older ones are left out: a gap)
+CLOCK_MISMATCH_NS = 1_000_000_000  # a robot stamp further than this from the node's clock is refused
 
 
 class ResetFailed(Exception):
@@ -101,6 +108,9 @@ class BridgeNode(Node):
             ParamSpec("robot.command_topic", "/effort_controller/commands", "the robot's forward command "
                       "controller, std_msgs/Float64MultiArray of the actuated joints' efforts (read-only)",
                       read_only=True),
+            ParamSpec("robot.stamp_source", "header", "when a robot state was measured: header (the driver's "
+                      "stamp, on this node's clock; unstamped messages count by receipt) or receipt (when it "
+                      "arrived) (read-only)", choices=("header", "receipt"), read_only=True),
             ParamSpec("stale_timeout", max(0.1, 2.0 * scn.dt), "s: a robot state older than this is stale: no "
                       "sample, stop commanding (read-only; default 2 dt, at least 0.1)", 1e-3, 3600.0, read_only=True),
             ParamSpec("command_timeout", 0.5, "s without effort_command before the bridge stops commanding "
@@ -144,6 +154,7 @@ class BridgeNode(Node):
         self.robot = History(maxlen=4096)  # RobotSample by node-clock time of receipt
         self.sent = History(maxlen=256)  # commands sent to the robot by node-clock time
         self.t0_ns = self.get_clock().now().nanoseconds
+        self.sent.add(self.t0_ns, np.zeros(self.jm.control_dim))  # nothing sent yet: counted as zero
         self.tick_k = 0  # the newest sample index taken (or left out)
         self.k = -1  # index of the last published sample
         self.episode = -1
@@ -162,8 +173,9 @@ class BridgeNode(Node):
                        "commands_forwarded": 0, "rejected_commands": 0, "dropped_commands": 0,
                        "clamped_commands": 0, "stop_commands": 0, "resets": 0, "resets_failed": 0}
         self.last_error = ""
-        self.lat_cmd: deque = deque(maxlen=2000)
-        self.lat_state: deque = deque(maxlen=2000)
+        self.lat_cmd: deque = deque(maxlen=2000)  # effort_command received -> robot command published
+        self.lat_sample: deque = deque(maxlen=2000)  # sample time t_k -> sample published
+        self.lat_state: deque = deque(maxlen=2000)  # robot state measured -> published as a sample
 
         io, srv = MutuallyExclusiveCallbackGroup(), ReentrantCallbackGroup()
         self.pub_state = self.create_publisher(JointState, "joint_states", conv.RECORD_QOS)
@@ -200,9 +212,20 @@ class BridgeNode(Node):
             return
         wall = time.time_ns()
         received = int((info.get("received_timestamp") if isinstance(info, dict) else None) or wall)
-        # node-clock time the middleware received it: the callback's own delay taken off
-        self.robot.add(self.get_clock().now().nanoseconds - max(0, wall - received), RobotSample(y, received))
+        now = self.get_clock().now().nanoseconds
+        t = now - max(0, wall - received)  # node-clock time the middleware received it
+        if self.params.values["robot.stamp_source"] == "header" and (msg.header.stamp.sec or msg.header.stamp.nanosec):
+            stamp = conv.ns_from_stamp(msg.header.stamp)
+            if abs(stamp - t) > CLOCK_MISMATCH_NS:
+                self.counts["rejected_robot_states"] += 1
+                self.last_error = (f"robot state stamped {(stamp - t) * 1e-9:+.3f} s from this node's clock")
+                self.get_logger().error(f"{self.last_error}: synchronise the clocks, or set robot.stamp_source "
+                                        "receipt", throttle_duration_sec=10.0)
+                return
+            t = min(stamp, t)  # measured at its stamp, never later than it arrived
+        self.robot.add(t, RobotSample(y, received))
         self.counts["robot_states"] += 1
+        self._take_due(now)
 
     def _send(self, u: np.ndarray) -> None:
         self.pub_robot.publish(conv.command_msg(u))
@@ -244,18 +267,22 @@ class BridgeNode(Node):
         self.lat_cmd.append(max(0.0, (time.time_ns() - int(received or t0)) * 1e-9))
 
     def _tick(self) -> None:
-        now = self.get_clock().now().nanoseconds
-        due = due_samples(now, self.t0_ns, self.dt_ns, self.tick_k, MAX_CATCH_UP)
-        if not due:
-            return  # an early timer callback
-        self.tick_k = due[-1]
-        stale = False
-        for k in due:
-            stale = not self._take(k) or stale
-        if stale and self.reset_state in ("idle", "starting"):  # in homing or an operator's reset the robot is theirs
+        self._take_due(self.get_clock().now().nanoseconds)
+        if self.stale and self.reset_state in ("idle", "starting"):  # in homing or an operator's reset the robot is theirs
             self._stop_commanding("robot state stale")
         elif self.reset_state == "idle":
             self._watchdog()
+
+    def _take_due(self, now: int) -> None:
+        """Take every sample whose time has come, each once the first robot state after its time
+        is here (so no state still in transit is missed), or once it is stale."""
+        for k in due_samples(now, self.t0_ns, self.dt_ns, self.tick_k, MAX_CATCH_UP):
+            t = self.t0_ns + k * self.dt_ns
+            newest = self.robot.newest()
+            if newest is not None and newest[0] <= t and now - t <= self.stale_ns:
+                return  # taken when the next robot state arrives
+            self._take(k)
+            self.tick_k = k
 
     def _take(self, k: int) -> bool:
         """Sample k from the robot state held at its time; False if that state is stale."""
@@ -274,26 +301,29 @@ class BridgeNode(Node):
         if state == "settling" and self.settler is not None:
             self.settler.add(s.state)
         if state in ("idle", "starting"):  # no samples while a reset owns the robot
-            self._publish_sample(k, t, s)
+            self._publish_sample(k, t, held[0], s)
             if state == "starting" and not self.started.is_set():
                 self.started_sample = (self.episode, k, s.state)
                 self.started.set()
         return True
 
-    def _publish_sample(self, k: int, t: int, s: RobotSample) -> None:
+    def _publish_sample(self, k: int, t: int, held_t: int, s: RobotSample) -> None:
         effort = None
         if self.episode_start:
             self.episode += 1
             self.episode_start = False
         else:
-            cmd = self.sent.at(t)
-            effort = cmd[1] if cmd is not None else np.zeros(self.jm.control_dim)
+            effort = self.sent.mean_over(t - self.dt_ns, t)
+            if effort is None:
+                effort = np.zeros(self.jm.control_dim)
         stamp = k * self.dt_ns
         self.pub_state.publish(conv.joint_state_msg(self.jm, s.state, stamp, effort))
         self.pub_index.publish(conv.sample_index_msg(k, self.episode, stamp))
         self.k = k
         self.counts["samples"] += 1
-        self.lat_state.append(max(0.0, (time.time_ns() - s.wall_ns) * 1e-9))
+        now = self.get_clock().now().nanoseconds
+        self.lat_sample.append(max(0.0, (now - t) * 1e-9))
+        self.lat_state.append(max(0.0, (now - held_t) * 1e-9))
 
     def _on_stale(self, age_ns: int | None) -> None:
         self.counts["stale_ticks"] += 1
@@ -430,10 +460,11 @@ class BridgeNode(Node):
 
     # ---------------------------------------------------------------- reporting
     def _publish_diagnostics(self) -> None:
-        cmd, st = _stats_ms(self.lat_cmd), _stats_ms(self.lat_state)
+        cmd, sm, st = _stats_ms(self.lat_cmd), _stats_ms(self.lat_sample), _stats_ms(self.lat_state)
         values = {"reset_state": self.reset_state, "episode": self.episode, "sample": self.k,
                   "stale": self.stale, "max_effort": self.limit.as_list(), **self.counts,
                   **{f"latency_command_ms_{k}": v for k, v in cmd.items()},
+                  **{f"latency_sample_ms_{k}": v for k, v in sm.items()},
                   **{f"latency_state_ms_{k}": v for k, v in st.items()},
                   "last_error": self.last_error}
         waiting = self.reset_state == "waiting_for_operator"

@@ -30,6 +30,19 @@ def test_history_holds_the_newest_value_at_or_before_a_time() -> None:
     assert h.at(20) == (20, "c") and h.at(39) == (20, "c") and h.at(1000) == (40, "d")  # "c" tagged 20
 
 
+def test_history_mean_weights_each_held_value_by_how_long_it_was_in_force() -> None:
+    h = History(maxlen=10)
+    assert h.mean_over(0, 100) is None
+    h.add(0, [1.0, 0.0])
+    h.add(100, [3.0, 10.0])  # the next step's command, 0 % into the step [100, 200]
+    h.add(230, [-1.0, 0.0])  # arrives 30 % into the step [200, 300]
+    np.testing.assert_allclose(h.mean_over(0, 100), [1.0, 0.0])
+    np.testing.assert_allclose(h.mean_over(100, 200), [3.0, 10.0])
+    np.testing.assert_allclose(h.mean_over(200, 300), [0.3 * 3.0 + 0.7 * -1.0, 3.0])
+    np.testing.assert_allclose(h.mean_over(50, 150), [2.0, 5.0])
+    assert h.mean_over(-10, 100) is None  # nothing held at the start
+
+
 def test_settler_needs_a_full_window_within_tolerance_on_the_checked_states() -> None:
     s = Settler([0.05, None], window=4)
     for x in (0.5, 0.2, 0.01, 0.02, 0.0):

@@ -145,7 +145,7 @@ ROBOT_STATE_TOPIC = "/test_robot/joint_states"  # tests/ros/robot_sim.py
 ROBOT_COMMAND_TOPIC = "/test_robot/effort_controller/commands"
 
 
-def axis_scenario(tmp: Path, name: str = "lab_axis", **overrides: Any) -> Path:
+def axis_scenario(tmp: Path, name: str = "lab_axis", dt: float = 0.1, **overrides: Any) -> Path:
     """The test robot's linear axis (tests/ros/robot_sim.py) as an external plant: no Python, its
     joint picked out of the robot's JointState, homed by its Trigger service. Dotted-key overrides."""
     text = f"""
@@ -168,7 +168,7 @@ plant:
     settle_time: 0.5
     settle_tolerance: [0.05, 0.1]
     timeout: 20.0
-dt: 0.1
+dt: {dt}
 trial_duration: 4.0
 initial_state: {{mean: [0.0, 0.0], std: [0.1, 0.1]}}
 cost: {{type: target, width: 0.25, target: [1.0, 0.0], weights: [1.0, 1.0]}}
@@ -176,10 +176,10 @@ controller: {{type: rbf, num_basis: 5, u_max: 10.0}}
 noise: {{kind: gaussian, std: 0.01}}
 learning:
   initial_random_trials: 1
-  max_trials: 5
-  gp_train_iters: 100
+  max_trials: 8
+  gp_train_iters: 200
   gp_restarts: 0
-  policy_iters: 30
+  policy_iters: 50
 success: {{window: 1.0, target: [1.0, 0.0], tolerance: [0.1, 0.2]}}
 """
     data = yaml.safe_load(text)

@@ -73,7 +73,7 @@ class TestRobot(Node):
 
     def _tick(self) -> None:
         now = time.monotonic()
-        h = min(max(now - self.last, 0.0), 0.1)
+        h = min(max(now - self.last, 0.0), 1.0)  # a late timer callback integrates the whole time
         self.last = now
         if self.homing:
             self.u = float(np.clip(-KP * self.x[0] - KD * self.x[1], -HARDWARE_LIMIT, HARDWARE_LIMIT))

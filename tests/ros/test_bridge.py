@@ -84,17 +84,19 @@ def test_bridge_contract_limit_stale_state_command_timeout_and_routine_reset(ros
     # each sample is a state the robot measured (the newest before the tick), noise and all
     measured = {round(m.position[list(m.name).index("linear_axis")], 12) for m in robot_states.snapshot()}
     assert all(round(m.position[0], 12) in measured for m in msgs)
-    # effort = the command the bridge sent over the step that ended at the sample, clamped: the
-    # answer to the sample before, or, when that answer came after the sample's time (a loaded
-    # machine), the newest one sent before it
+    # effort = the command applied over the step that ended at the sample, clamped: the answer
+    # to the sample before, blended with the one before it for the time it took to arrive (a
+    # few ms; on a loaded machine more, and an answer later than the next sample counts there)
     clamp = {3.0: 3.0, -2.0: -2.0, 1e6: 10.0, 0.5: 0.5, -1e6: -10.0}
     answers = [clamp[probe.sent[a]] if a in probe.sent else None for a in stamps]
-    exact, recent = [], []
-    for i, b in enumerate(msgs[1:], start=1):
+    pairs, within = [], []
+    for i, b in enumerate(msgs[4:], start=4):
+        recent = [a for a in answers[i - 4:i] if a is not None]
         if len(b.effort) and answers[i - 1] is not None:
-            exact.append(b.effort[0] == answers[i - 1])
-            recent.append(b.effort[0] in answers[max(0, i - 4):i])
-    assert len(exact) >= 50 and np.mean(exact) > 0.5 and all(recent), (exact, recent)
+            pairs.append((answers[i - 1], b.effort[0]))
+            within.append(min(recent) - 1e-9 <= b.effort[0] <= max(recent) + 1e-9)
+    assert len(pairs) >= 40 and all(within), (pairs, within)
+    assert np.corrcoef(np.array(pairs).T)[0, 1] > 0.3, pairs
     assert all(abs(m.effort[0]) <= 10.0 for m in msgs if len(m.effort))
     sent_to_robot = [v for m in robot_cmds.snapshot() for v in m.data]
     assert max(np.abs(sent_to_robot)) == 10.0 and 10.0 in sent_to_robot and -10.0 in sent_to_robot
@@ -153,11 +155,12 @@ def test_bridge_contract_limit_stale_state_command_timeout_and_routine_reset(ros
     d = wait_until(lambda: [v for v in diag(diags, f"{NS}/bridge") if int(v["resets"]) >= 1
                             and v["reset_state"] == "idle"], 10, "diagnostics after the reset")[-1]
     assert int(d["clamped_commands"]) >= 10 and int(d["stale_ticks"]) >= 5 and d["resets_failed"] == "0"
-    figures = {k: float(d[k]) for k in ("latency_command_ms_p50", "latency_command_ms_p99",
-                                        "latency_state_ms_p50", "latency_state_ms_p99")}
+    figures = {k: float(d[k]) for k in ("latency_command_ms_p50", "latency_command_ms_p99", "latency_sample_ms_p50",
+                                        "latency_sample_ms_p99", "latency_state_ms_p50", "latency_state_ms_p99")}
     print("bridge latency: " + json.dumps(figures))
     assert 0 < figures["latency_command_ms_p50"] <= figures["latency_command_ms_p99"]
     assert 0 < figures["latency_state_ms_p50"] <= figures["latency_state_ms_p99"]
+    assert 0 < figures["latency_sample_ms_p50"] <= figures["latency_sample_ms_p99"]
     assert bridge.stop() == 0, bridge.output()
     assert robot.stop() == 0, robot.output()
     assert "beyond the hardware limit" not in robot.output()
@@ -198,3 +201,45 @@ def test_operator_reset_waits_for_a_person_and_the_learner_shows_it(ros, tmp_pat
     assert again.stop() == 1 and "no reset is waiting for confirmation (reset state: idle)" in again.output()
     for p in (learner, ctrl, bridge, robot):
         assert p.stop() == 0, p.output()
+
+
+def test_a_robot_that_is_not_the_projects_plant_learns_its_task_through_the_bridge(ros, tmp_path):
+    """The stand-in robot (its own process, its own physics, 50 Hz, other joint names, measured
+    effort, homing Trigger) behind the bridge; the unchanged controller, monitor and learner run
+    on a scenario that describes it as an external plant, and learn to move the axis to x = 1."""
+    scn_path = axis_scenario(tmp_path)
+    scn = load_scenario(scn_path)
+    assert scn.plant.external and scn.plant.model is None  # nothing in the graph can simulate it
+    robot = ros.start("robot", python_module="tests.ros.robot_sim")
+    robot_cmds = ros.subscribe(Float64MultiArray, ROBOT_COMMAND_TOPIC, conv.ROBOT_COMMAND_QOS)
+    status = ros.subscribe(LearnerStatus, f"{NS}/learner/status", conv.STATUS_QOS)
+    diags = ros.subscribe(DiagnosticArray, "/diagnostics", conv.STATUS_QOS)
+    t0 = time.monotonic()
+    launch = ros.start("launch", "ros2-pilco", "launch", "--scenario", str(scn_path), "--plant-node", "bridge",
+                       "--data-dir", str(tmp_path / "data"),
+                       "--param", f"bridge:robot.state_topic={ROBOT_STATE_TOPIC}",
+                       "--param", f"bridge:robot.command_topic={ROBOT_COMMAND_TOPIC}",
+                       "--param", "bridge:stale_timeout=0.5", "--param", "learner:status_period=0.2")
+    done = status.wait_for(1, timeout=420, where=lambda m: m.phase in ("operating", "error"))[-1]
+    minutes = (time.monotonic() - t0) / 60
+    assert done.phase == "operating" and done.session == 1, done
+    names = ros.node.get_node_names()
+    assert {"bridge", "controller", "monitor", "learner"} <= set(names) and "plant" not in names
+    policy_trials = len(done.trial_costs) - scn.learning.initial_random_trials
+    print("robot learning: " + json.dumps({"solved": done.solved, "policy_trials_to_solve": policy_trials,
+                                           "trial_costs": [round(c, 2) for c in done.trial_costs],
+                                           "minutes": round(minutes, 2)}))
+    assert done.solved and policy_trials <= scn.learning.max_trials, done
+    # the learner's last trial solved the task on the robot: x within 0.1 of 1 over the last second
+    last = sorted((tmp_path / "data" / "trials").glob("s001_t*_policy.npz"))[-1]
+    obs, act, meta = load_trial(last)
+    assert meta["solved"] and np.all(np.abs(obs[-11:, 0] - 1.0) < 0.1), obs[-11:, 0]
+    assert max(abs(v) for m in robot_cmds.snapshot() for v in m.data) <= 10.0
+    assert "beyond the hardware limit" not in robot.output()
+    d = diag(diags, f"{NS}/bridge")[-1]
+    assert int(d["resets"]) >= len(done.trial_costs) and d["resets_failed"] == "0", d
+    figures = {k: float(d[k]) for k in ("latency_command_ms_p50", "latency_command_ms_p99", "latency_sample_ms_p50",
+                                        "latency_sample_ms_p99", "latency_state_ms_p50", "latency_state_ms_p99")}
+    print("bridge latency (learning run): " + json.dumps(figures))
+    assert launch.stop(timeout=30) == 0, launch.output()
+    assert robot.stop() == 0, robot.output()
