@@ -196,6 +196,19 @@ def test_operator_reset_waits_for_a_person_and_the_learner_shows_it(ros, tmp_pat
     # the random trial was driven through the bridge: the axis moved
     assert np.ptp(obs[:, 0]) > 0.1
 
+    # every bridge parameter is documented in the packaged parameters file
+    import re
+
+    from rcl_interfaces.srv import ListParameters
+
+    from ros2_pilco.launcher import DEFAULT_PARAMS
+
+    text = DEFAULT_PARAMS.read_text().split("/**/bridge:")[1]
+    names = ros.call(ListParameters, f"{NS}/bridge/list_parameters", ListParameters.Request()).result.names
+    missing = [n for n in names if n not in ("use_sim_time", "start_type_description_service")
+               and not re.search(rf"^\s*#?\s*{re.escape(n)}:", text, re.M)]
+    assert not missing, f"bridge parameters not documented in {DEFAULT_PARAMS.name}: {missing}"
+
     again = ros.start("confirm2", "ros2-pilco", "confirm-reset")
     wait_until(lambda: not again.alive(), 60, "confirm-reset")
     assert again.stop() == 1 and "no reset is waiting for confirmation (reset state: idle)" in again.output()

@@ -245,3 +245,122 @@ def test_start_up_parameters_an_integer_double_is_read_as_a_double_and_bad_value
         wait_until(lambda: not node.alive(), 30, "the node to exit")
         out = node.output()
         assert node.proc.returncode == 2 and text in out and "Traceback" not in out, out
+
+
+RIG = '''
+from dataclasses import dataclass
+
+import numpy as np
+
+from ros2_pilco.core.plants import Plant
+
+
+@dataclass(frozen=True)
+class Rig(Plant):
+    """A mass m on a spring k with damper c, pushed by u: m x'' = u - k x - c x'."""
+
+    m: float = 2.0
+    k: float = 1.0
+    c: float = 0.5
+
+    def derivatives(self, t, x, u):
+        return np.array([x[1], (u[0] - self.k * x[0] - self.c * x[1]) / self.m])
+'''
+
+
+def _rig_scenario(folder, model: str):
+    """A user's scenario beside the user's model, both outside the package."""
+    import yaml
+
+    text = f"""
+name: spring_rig
+plant:
+  name: spring_rig
+  model: {model}
+  params: {{m: 2.0, k: 4.0, c: 0.5}}
+  state_names: [pos, vel]
+  control_dim: 1
+  joints:
+    - {{name: rig_slider, position: pos, velocity: vel}}
+  actuated: [rig_slider]
+  max_effort: [3.0]
+dt: 0.1
+horizon: 30
+initial_state: {{mean: [0.0, 0.0], std: [0.01, 0.01]}}
+cost: {{type: target, width: 0.25, target: [0.5, 0.0], weights: [1.0, 0.0]}}
+controller: {{type: linear, u_max: 3.0}}
+success: {{target: [0.5, null], tolerance: [0.05, null]}}
+"""
+    path = folder / "spring_rig.yaml"
+    path.write_text(text)
+    assert yaml.safe_load(path.read_text())["plant"]["model"] == model
+    return path
+
+
+def test_a_users_own_plant_runs_from_a_scenario_file_outside_the_package(ros, tmp_path):
+    """The user's model (file.py:Class beside the scenario, then module:Class from the Python
+    path) simulated by the unchanged plant node: the scenario's joints on joint_states, the
+    model's dynamics, and the scenario's actuator limit on every command."""
+    from scipy.linalg import expm
+
+    folder = tmp_path / "my_lab"  # not in the package, not on the path of the test process
+    folder.mkdir()
+    (folder / "my_rig.py").write_text(RIG)
+    a, b = np.array([[0.0, 1.0], [-2.0, -0.25]]), np.array([0.0, 0.5])  # k/m = 2, c/m = 0.25, 1/m
+    m = expm(np.block([[a, b[:, None]], [np.zeros((1, 3))]]) * 0.1)
+    for i, (model, env) in enumerate((("my_rig.py:Rig", None), ("my_rig:Rig", {"PYTHONPATH": str(folder)}))):
+        scenario = _rig_scenario(folder, model)
+        plant = ros.start(f"rig{i}", "--ros-args", "-r", f"__ns:={NS}", "-p", f"scenario:={scenario}",
+                          "-p", "mode:=lockstep", "-p", "command_timeout:=2.0",
+                          python_module="ros2_pilco.nodes.plant", extra_env=env)
+        truth = ros.subscribe(JointState, f"{NS}/ground_truth", conv.SENSOR_QOS)
+        pub = ros.node.create_publisher(Float64MultiArray, f"{NS}/effort_command", conv.SENSOR_QOS)
+        commands = [1.0, -2.0, 1e6, 2.5]  # 1e6: clamped to max_effort 3.0
+        sub = ros.node.create_subscription(
+            JointState, f"{NS}/joint_states",
+            lambda msg: pub.publish(conv.command_msg(np.array([commands[(conv.ns_from_stamp(msg.header.stamp)
+                                                                         // DT_NS) % 4]]))), conv.SENSOR_QOS)
+        wait_until(lambda: ros.node.count_subscribers(f"{NS}/effort_command") >= 1, 30, "the plant's subscription")
+        msgs = truth.wait_for(60, timeout=60)
+        assert all(list(msg.name) == ["rig_slider"] for msg in msgs)
+        checked = 0
+        for p, q in zip(msgs[5:], msgs[6:]):
+            if not q.effort or conv.ns_from_stamp(q.header.stamp) - conv.ns_from_stamp(p.header.stamp) != DT_NS:
+                continue
+            u = q.effort[0]
+            assert abs(u) <= 3.0
+            x = np.array([p.position[0], p.velocity[0]])
+            np.testing.assert_allclose([q.position[0], q.velocity[0]], m[:2, :2] @ x + m[:2, 2] * u, rtol=1e-7,
+                                       atol=1e-9)
+            checked += 1
+        assert checked >= 40 and any(msg.effort and msg.effort[0] == 3.0 for msg in msgs)
+        assert "command clamped to the actuator limit max_effort [3.0]" in plant.output()
+        assert f"plant spring_rig from scenario 'spring_rig'" in plant.output()
+        ros.node.destroy_subscription(sub)
+        ros.unsubscribe(truth)
+        assert plant.stop() == 0, plant.output()
+
+
+def test_the_plants_actuator_limit_is_read_only_and_may_only_be_tightened(ros, tmp_path):
+    from tests.ros.node_helpers import set_params
+
+    plant = start_node(ros, "plant", params={"mode": "lockstep", "command_timeout": 2.0, "max_effort": [4.0]})
+    truth = ros.subscribe(JointState, f"{NS}/ground_truth", conv.SENSOR_QOS)
+    pub = ros.node.create_publisher(Float64MultiArray, f"{NS}/effort_command", conv.SENSOR_QOS)
+    ros.node.create_subscription(JointState, f"{NS}/joint_states",
+                                 lambda msg: pub.publish(conv.command_msg(np.array([-1e6]))), conv.SENSOR_QOS)
+    msgs = truth.wait_for(20, timeout=60, where=lambda m: len(m.effort) and m.effort[0] != 0.0)
+    assert all(m.effort[0] == -4.0 for m in msgs)  # tightened from the scenario's 10 N to 4 N
+    res = set_params(ros, "plant", max_effort=[1e6])[0]
+    assert not res.successful and "read-only" in res.reason
+    from rcl_interfaces.srv import ListParameters
+
+    names = ros.call(ListParameters, f"{NS}/plant/list_parameters", ListParameters.Request()).result.names
+    assert "max_effort" in names and "u_max" not in names  # no run-time limit that could be raised
+    assert plant.stop() == 0, plant.output()
+    loose = start_node(ros, "plant", "loose_plant", params={"max_effort": [20.0]})
+    wait_until(lambda: not loose.alive(), 30, "the node to exit")
+    out = loose.output()
+    assert loose.proc.returncode == 2 and "Traceback" not in out, out
+    assert ("/pilco/plant: parameter max_effort: max_effort [20.0] is above the scenario's plant.max_effort [10.0] "
+            "at control(s) [0]: a parameter may only tighten the actuator limit") in out, out
