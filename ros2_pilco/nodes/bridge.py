@@ -268,7 +268,7 @@ class BridgeNode(Node):
 
     def _tick(self) -> None:
         self._take_due(self.get_clock().now().nanoseconds)
-        if self.stale and self.reset_state in ("idle", "starting"):  # in homing or an operator's reset the robot is theirs
+        if self.stale and self.reset_state in ("idle", "starting"):  # in homing or an operator's reset: theirs
             self._stop_commanding("robot state stale")
         elif self.reset_state == "idle":
             self._watchdog()
@@ -302,8 +302,11 @@ class BridgeNode(Node):
             self.settler.add(s.state)
         if state in ("idle", "starting"):  # no samples while a reset owns the robot
             self._publish_sample(k, t, held[0], s)
-            if state == "starting" and not self.started.is_set():
-                self.started_sample = (self.episode, k, s.state)
+            if state == "starting":
+                with self.lock:  # the controller's answer to this first sample is forwarded
+                    self.started_sample = (self.episode, k, s.state)
+                    self.reset_state = "idle"
+                    self.last_cmd_wall = time.monotonic()  # the command timeout counts from here
                 self.started.set()
         return True
 
@@ -386,8 +389,10 @@ class BridgeNode(Node):
             response.success, response.message = False, str(e)
             self.episode_start = True  # whatever the robot did, the stream does not continue the old episode
         finally:
-            self.last_cmd_wall = time.monotonic()  # the command timeout counts from the episode start
-            self.reset_state = "idle"
+            with self.lock:
+                if self.reset_state != "idle":  # a failed reset: the stream resumes (as a new episode)
+                    self.last_cmd_wall = time.monotonic()
+                    self.reset_state = "idle"
             self.in_reset.clear()
         return response
 

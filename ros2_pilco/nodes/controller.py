@@ -81,6 +81,11 @@ class ControllerNode(Node):
         self.diag_timer = self.create_timer(v["diagnostics_period"], self._publish_diagnostics)
         self.log_timer = None
         self._apply(v, {"latency_log_period"})
+        refused = self.limit.admits([float(scn.controller.u_max)] * self.jm.control_dim)
+        if refused is not None:
+            self.get_logger().warning(f"the scenario's policies saturate at controller.u_max {scn.controller.u_max:g}, "
+                                      f"above this node's max_effort {self.limit.as_list()}: every learned policy "
+                                      "will be refused; lower controller.u_max in the scenario")
         self.get_logger().info(f"controller for {scn.plant.name}: mode={v['mode']}, u_max={v['u_max']}, "
                                f"actuator limit max_effort={self.limit.as_list()}, jax loaded: {'jax' in sys.modules}")
 

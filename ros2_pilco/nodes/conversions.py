@@ -331,7 +331,8 @@ def check_sizes(items: Sequence[NamedArray], what: str, max_values: int) -> None
             raise ConversionError(f"{what}: more than {max_values} numbers (size cap of this message type)")
 
 
-def arrays_from_named(items: Sequence[NamedArray], what: str, max_values: int = MAX_MODEL_VALUES) -> dict[str, np.ndarray]:
+def arrays_from_named(items: Sequence[NamedArray], what: str,
+                      max_values: int = MAX_MODEL_VALUES) -> dict[str, np.ndarray]:
     check_sizes(items, what, max_values)
     out: dict[str, np.ndarray] = {}
     for it in items:

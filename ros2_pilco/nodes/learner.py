@@ -711,13 +711,17 @@ class LearnerNode(Node):
         future = client.call_async(ResetEpisode.Request(reason=reason))
         timeout = float(v["reset_timeout"])
         start, phase, message = time.monotonic(), self.phase, self.message
+        seen = start  # the reset service was last seen in the graph
         try:
             while not future.done():
                 self._check_stop()
-                waited = time.monotonic() - start
+                now = time.monotonic()
+                waited = now - start
                 if timeout and waited > timeout:
                     raise TrialFailed(f"no new episode within reset_timeout {timeout:g} s")
-                if not client.service_is_ready():
+                if client.service_is_ready():
+                    seen = now
+                elif now - seen > 3.0:
                     raise TrialFailed(f"the reset service {client.srv_name} went away during the reset")
                 if waited > 1.0 and self.phase != "waiting_for_reset":
                     how = self.scn.plant.reset.mode

@@ -516,3 +516,27 @@ def test_a_model_file_is_found_beside_the_scenario_that_names_it(tmp_path: Path)
     assert load_scenario(tmp_path / "child.yaml").plant.model == s.plant.model
     raw["plant"]["model"] = "my_package.models:Axis"  # a module on the Python path: left as it is
     assert load_scenario(_write(tmp_path, raw, "axis2.yaml")).plant.model == "my_package.models:Axis"
+
+
+def test_the_robot_scenario_in_docs_robot_md_loads_and_its_quoted_errors_are_real(tmp_path: Path) -> None:
+    import re
+
+    text = (Path(__file__).parents[2] / "docs" / "robot.md").read_text()
+    block = re.search(r"```yaml\n(# my_cartpole_rig\.yaml\n.*?)```", text, re.S).group(1)
+    path = tmp_path / "my_cartpole_rig.yaml"
+    path.write_text(block)
+    s = load_scenario(path)
+    assert s.plant.external and s.plant.max_effort == (8.0,) and s.plant.reset.mode == "routine"
+    raw = yaml.safe_load(block)
+    raw["plant"]["joints"] = raw["plant"]["joints"][:1] + [{"name": "pole_encoder", "position": "theta"}]
+    raw["plant"]["joints"][0]["velocity"] = None
+    raw["plant"]["state_names"] = ["x", "theta_dot", "theta"]
+    raw["plant"]["angle_idx"] = [2]
+    with pytest.raises(ValueError, match=r"plant\.joints must place every state; theta_dot belong\(s\) to no joint"):
+        Scenario.from_dict(raw, source="my_cartpole_rig.yaml")
+    raw = yaml.safe_load(block)
+    raw["controller"]["u_max"] = 10.0
+    with pytest.raises(ValueError) as err:
+        Scenario.from_dict(raw, source="my_cartpole_rig.yaml")
+    quoted = " ".join(re.search(r"`(my_cartpole_rig\.yaml: controller\.u_max.*?)`", text, re.S).group(1).split())
+    assert str(err.value) == quoted

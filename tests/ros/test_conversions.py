@@ -32,7 +32,8 @@ def test_a_robot_joint_state_gives_the_plants_joints_by_name_and_ignores_the_res
                      velocity=[9.0, -1.0, 8.0, 0.2], effort=[1.0, 2.0])  # a driver's effort is not read
     np.testing.assert_array_equal(conv.state_from_robot(jm, msg), [0.5, 0.2, -1.0, 3.0])
     for bad, text in (
-        (JointState(name=["cart_slider"], position=[0.0], velocity=[0.0]), r"lacks the plant's joint\(s\) \['pole_hinge'\]"),
+        (JointState(name=["cart_slider"], position=[0.0], velocity=[0.0]),
+         r"lacks the plant's joint\(s\) \['pole_hinge'\]"),
         (JointState(name=["cart_slider", "pole_hinge", "cart_slider"], position=[0.0] * 3, velocity=[0.0] * 3),
          "joint 'cart_slider' given twice"),
         (JointState(name=["cart_slider", "pole_hinge"], position=[0.0], velocity=[0.0, 0.0]), "position has 1 entries"),
