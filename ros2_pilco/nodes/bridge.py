@@ -22,6 +22,9 @@ before its first command the bridge counts the robot's as zero); empty on an epi
 sample. ``effort_command`` from the controller is forwarded as it arrives, clamped to the
 hard actuator limit ``max_effort`` (read-only, ``core.limits``).
 
+A sample for which no new robot state arrived since the previous one is left out (a gap the
+recorder sees), never repeated.
+
 Stopping ("stop commanding", ``stop_action``: ``zero`` sends zero effort every dt, ``hold``
 sends nothing, so a forward command controller keeps its last command): when the robot state
 held at a sample's time is older than ``stale_timeout`` (stale: no sample is published, the
@@ -156,6 +159,7 @@ class BridgeNode(Node):
         self.t0_ns = self.get_clock().now().nanoseconds
         self.sent.add(self.t0_ns, np.zeros(self.jm.control_dim))  # nothing sent yet: counted as zero
         self.tick_k = 0  # the newest sample index taken (or left out)
+        self.taken_t = -1  # measurement time of the robot state of the last sample taken
         self.k = -1  # index of the last published sample
         self.episode = -1
         self.episode_start = True  # the next published sample starts an episode
@@ -169,7 +173,8 @@ class BridgeNode(Node):
         self.closing = threading.Event()
         self.in_reset = threading.Event()  # a reset callback is running
         self.started_sample: tuple[int, int, np.ndarray] | None = None
-        self.counts = {"samples": 0, "robot_states": 0, "rejected_robot_states": 0, "stale_ticks": 0,
+        self.counts = {"samples": 0, "robot_states": 0, "rejected_robot_states": 0, "repeated_states": 0,
+                       "stale_ticks": 0,
                        "commands_forwarded": 0, "rejected_commands": 0, "dropped_commands": 0,
                        "clamped_commands": 0, "stop_commands": 0, "resets": 0, "resets_failed": 0}
         self.last_error = ""
@@ -292,6 +297,12 @@ class BridgeNode(Node):
             self._on_stale(None if held is None else t - held[0])
             return False
         s: RobotSample = held[1]
+        if held[0] <= self.taken_t:  # no new measurement since the last sample: left out, not repeated
+            self.counts["repeated_states"] += 1
+            self.get_logger().warning("no new robot state within a sample period: sample left out (the driver "
+                                      "must publish faster than 1/dt)", throttle_duration_sec=10.0)
+            return True
+        self.taken_t = held[0]
         if self.stale:
             self.stale = False
             self.episode_start = True  # continuity with the samples before the gap is lost

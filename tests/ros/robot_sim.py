@@ -14,6 +14,7 @@ Parameters: ``rate`` (Hz), ``publish`` (false: the driver stops publishing, as i
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
@@ -41,6 +42,10 @@ def step(x: np.ndarray, u: float, h: float) -> np.ndarray:
 class TestRobot(Node):
     def __init__(self) -> None:
         super().__init__("test_robot")
+        try:  # a robot's driver runs at a higher priority than the learning graph (ros2_control: real-time)
+            os.nice(-10)
+        except OSError:
+            self.get_logger().info("running at normal priority")
         rate = float(self.declare_parameter("rate", 50.0).value)
         self.declare_parameter("publish", True)
         self.rng = np.random.default_rng(int(self.declare_parameter("seed", 7).value))

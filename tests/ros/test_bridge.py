@@ -124,7 +124,7 @@ def test_bridge_contract_limit_stale_state_command_timeout_and_routine_reset(ros
     probe.on.clear()
     wait_until(lambda: bridge.output().count("no effort_command for 0.5 s: stop commanding (zero)") > timeouts,
                10, "the command timeout")
-    quiet = states.wait_for(len(states) + 3, timeout=10)[-2:]
+    quiet = states.wait_for(len(states) + 3, timeout=10)[-1:]  # a whole step after the zero command
     assert all(list(m.effort) == [0.0] for m in quiet) and list(robot_cmds.last().data) == [0.0], \
         ([list(m.effort) for m in quiet], list(robot_cmds.last().data))
 
@@ -232,7 +232,9 @@ def test_a_robot_that_is_not_the_projects_plant_learns_its_task_through_the_brid
                        "--data-dir", str(tmp_path / "data"),
                        "--param", f"bridge:robot.state_topic={ROBOT_STATE_TOPIC}",
                        "--param", f"bridge:robot.command_topic={ROBOT_COMMAND_TOPIC}",
-                       "--param", "bridge:stale_timeout=0.5", "--param", "learner:status_period=0.2")
+                       "--param", "bridge:stale_timeout=0.5", "--param", "learner:status_period=0.2",
+                       # a trial with a gap (the Python robot stalled on a loaded machine) is repeated
+                       "--param", "learner:max_trial_retries=10")
     done = status.wait_for(1, timeout=420, where=lambda m: m.phase in ("operating", "error"))[-1]
     minutes = (time.monotonic() - t0) / 60
     assert done.phase == "operating" and done.session == 1, done

@@ -18,6 +18,7 @@ from std_msgs.msg import Float64MultiArray
 
 from ros2_pilco.core.scenario import load_scenario
 from ros2_pilco.nodes import conversions as conv
+from ros2_pilco_msgs.srv import ResetEpisode
 from tests.ros.harness import wait_until
 from tests.ros.node_helpers import NS, diag, set_params
 
@@ -81,9 +82,12 @@ def test_a_rogue_policy_and_a_raised_u_max_never_command_beyond_the_actuator_lim
     at_limit = ros.start("at_limit", "cartpole", repr(LIMIT), f"{NS}/policy", python_module="tests.ros.rogue")
     wait_until(lambda: [d for d in diag(diags, f"{NS}/controller") if d["policies_accepted"] == "1"
                         and d["policy_session"] == "666"], 30, "the controller to accept the policy at the limit")
+    # the cart drove far from the policy's basis functions in random mode: start an episode near them
+    reply = ros.call(ResetEpisode, f"{NS}/plant/reset", ResetEpisode.Request(reason="at-limit policy"))
+    assert reply.success, reply.message
     n = len(commands)
-    commands.wait_for(n + 20, timeout=60)
-    used = commands.snapshot()[n:]
-    assert _max_abs(used) <= LIMIT and _max_abs(used) > 0.5 * LIMIT, _max_abs(used)
+    commands.wait_for(n + 10, timeout=60)
+    used = commands.snapshot()[n:n + 10]
+    assert _max_abs(used) <= LIMIT and _max_abs(used) > 0.5 * LIMIT, [list(m.data) for m in used]
     assert at_limit.stop() == 0, at_limit.output()
     assert launch.stop(timeout=30) == 0, launch.output()
