@@ -33,9 +33,13 @@ HARDWARE_LIMIT = 12.0
 KP, KD = 24.0, 9.0  # homing: critically damped at 5 rad/s with the plant's own stiffness and damping
 
 
+TICK = 1e-3  # s: the integration grid (an elapsed time is rounded to it)
+PHI = expm(np.block([[A, B[:, None]], [np.zeros((1, 3))]]) * TICK)  # exact ZOH transition over one tick
+
+
 def step(x: np.ndarray, u: float, h: float) -> np.ndarray:
-    """Exact zero-order-hold step of x' = A x + B u over h seconds."""
-    m = expm(np.block([[A, B[:, None]], [np.zeros((1, 3))]]) * h)
+    """Zero-order-hold step of x' = A x + B u over h seconds (exact on the 1 ms grid)."""
+    m = np.linalg.matrix_power(PHI, max(0, int(round(h / TICK))))
     return m[:2, :2] @ x + m[:2, 2] * u
 
 
