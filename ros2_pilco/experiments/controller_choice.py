@@ -17,7 +17,6 @@ from typing import Any, Sequence
 import numpy as np
 
 from ros2_pilco.core.backend import enable_jax_x64
-from ros2_pilco.core.plants import make_plant
 from ros2_pilco.core.scenario import load_scenario
 from ros2_pilco.experiments.common import QUICK_LEARNING, Progress, ResultCache, digest
 from ros2_pilco.experiments.common import learn, scenario_with, summary_header, write_csv, write_json
@@ -90,7 +89,7 @@ def _bounds(cases: Sequence[Case], quick: bool, overrides: dict[str, Any]) -> di
         full = open_loop_optimum(scn)
         if full is None or scn.cost.weights is None:  # non-linear plant
             continue
-        positions = make_plant(scn.plant.name, **scn.plant.params).joint_position_idx
+        positions = [scn.plant.state_names.index(j.position) for j in scn.plant.joints]
         position_only = [w if i in positions else 0.0 for i, w in enumerate(scn.cost.weights)]
         pos = open_loop_optimum(scn.with_overrides({"cost.weights": position_only}))
         out[c.name] = {"cost": full[0], "position_cost": pos[0] if pos is not None else float("nan")}

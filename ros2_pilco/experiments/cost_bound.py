@@ -19,7 +19,7 @@ from scipy.optimize import minimize
 
 from ros2_pilco.core.cost import point_cost
 from ros2_pilco.core.pilco import cost_spec
-from ros2_pilco.core.plants import Plant, make_plant
+from ros2_pilco.core.plants import Plant, plant_from_settings
 from ros2_pilco.core.scenario import Scenario
 
 
@@ -42,7 +42,10 @@ def open_loop_optimum(scn: Scenario, *, restarts: int = 20, seed: int = 0) -> tu
     open-loop inputs, best of ``restarts`` L-BFGS-B runs; None for a non-linear plant."""
     rng = np.random.default_rng(seed)
     d, f = scn.state_dim, scn.control_dim
-    ab = linear_dynamics(make_plant(scn.plant.name, **scn.plant.params), d, f, rng)
+    if scn.plant.external:
+        return None
+    p = scn.plant
+    ab = linear_dynamics(plant_from_settings(p.model, dict(p.params), p.state_names, f, p.name), d, f, rng)
     if ab is None:
         return None
     A, B = ab

@@ -14,6 +14,7 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt64MultiArray
+from std_srvs.srv import Trigger
 
 from ros2_pilco.core.scenario import load_scenario
 from ros2_pilco.nodes import conversions as conv
@@ -187,7 +188,17 @@ def test_operator_reset_waits_for_a_person_and_the_learner_shows_it(ros, tmp_pat
     confirm = ros.start("confirm", "ros2-pilco", "confirm-reset")
     wait_until(lambda: not confirm.alive(), 60, "confirm-reset")
     assert confirm.stop() == 0 and "confirmed: episode" in confirm.output(), confirm.output()
-    done = status.wait_for(1, timeout=60, where=lambda m: m.phase == "operating")[-1]
+
+    def operator() -> LearnerStatus | None:  # a trial with a gap is repeated: the operator confirms again
+        last = status.last()
+        if last is not None and last.phase == "operating":
+            return last
+        states = diag(diags, f"{NS}/bridge")
+        if states and states[-1]["reset_state"] == "waiting_for_operator":
+            ros.call(Trigger, f"{NS}/bridge/confirm_reset", Trigger.Request())
+        return None
+
+    done = wait_until(operator, 120, "the random trial", interval=0.5)
     assert done.trial == 1 and len(done.trial_costs) == 1
     phases = [m.phase for m in status.snapshot()]
     assert phases.index("waiting_for_reset") < phases.index("random_trial", phases.index("waiting_for_reset"))
@@ -258,3 +269,27 @@ def test_a_robot_that_is_not_the_projects_plant_learns_its_task_through_the_brid
     print("bridge latency (learning run): " + json.dumps(figures))
     assert launch.stop(timeout=30) == 0, launch.output()
     assert robot.stop() == 0, robot.output()
+
+
+def test_the_bridge_is_installed_like_the_other_nodes(ros, tmp_path):
+    """`ros2-pilco-bridge`, `ros2 run ros2_pilco bridge` (resource/nodes/bridge) and the launcher
+    start the same node; a scenario it cannot use ends it with one clear line (code 2)."""
+    import os
+    from pathlib import Path
+
+    from ros2_pilco.launcher import NODE_MODULES
+    from ros2_pilco.nodes.start import NODES
+
+    root = Path(__file__).resolve().parents[2]
+    exe = root / "resource" / "nodes" / "bridge"
+    assert os.access(exe, os.X_OK) and 'start("bridge")' in exe.read_text()
+    assert 'ros2-pilco-bridge = "ros2_pilco.nodes.start:bridge"' in (root / "pyproject.toml").read_text()
+    assert "bridge" in NODES and NODE_MODULES["bridge"] == "ros2_pilco.nodes.bridge"
+    bad = axis_scenario(tmp_path, **{"plant.reset": {"mode": "operator"}})
+    for name, args in (("script", ("ros2-pilco-bridge",)), ("ros2_run", ("python", str(exe)))):
+        node = ros.start(name, *args, "--ros-args", "-r", f"__ns:={NS}", "-p", f"scenario:={bad}",
+                         "-p", "max_effort:=[50.0]")
+        wait_until(lambda: not node.alive(), 60, f"{name} to exit")
+        out = node.output()
+        assert node.stop() == 2 and "Traceback" not in out, out
+        assert "parameter max_effort: max_effort [50.0] is above the scenario's plant.max_effort [10.0]" in out, out
