@@ -14,8 +14,7 @@ one measured by then (``robot.stamp_source``: the driver's header stamp, or when
 arrived), taken once the first state after t_k has arrived (``core.robot.History``; a timer
 callback that runs late still takes each sample it owes at its own time,
 ``core.robot.due_samples``); it is published on ``joint_states`` with stamp k dt (an exact
-multiple of dt) and on
-``plant/sample_index``. Its ``effort`` is the command the bridge applied over the step that
+multiple of dt) and on ``plant/sample_index``. Its ``effort`` is the command the bridge applied over the step that
 ended there: the time average of what it had sent the robot between t_{k-1} and t_k (the
 answer to sample k-1, and the command before it for as long as that answer took to arrive;
 before its first command the bridge counts the robot's as zero); empty on an episode's first
@@ -154,7 +153,7 @@ class BridgeNode(Node):
             self.settler = None
 
         self.lock = threading.Lock()
-        self.robot = History(maxlen=4096)  # RobotSample by node-clock time of receipt
+        self.robot = History(maxlen=4096)  # RobotSample by node-clock time of measurement (robot.stamp_source)
         self.sent = History(maxlen=256)  # commands sent to the robot by node-clock time
         self.t0_ns = self.get_clock().now().nanoseconds
         self.sent.add(self.t0_ns, np.zeros(self.jm.control_dim))  # nothing sent yet: counted as zero
