@@ -6,7 +6,7 @@ use_sim_time (on while the simulated plant runs: it publishes /clock) and its SR
 <namespace>/<node>, e.g.
 
     ros2 launch ros2_pilco ros2_pilco.launch.py scenario:=cartpole respawn:=true
-    ros2 launch ros2_pilco ros2_pilco.launch.py nodes:="controller monitor learner"   # a real robot
+    ros2 launch ros2_pilco ros2_pilco.launch.py scenario:=my_robot.yaml plant_node:=bridge   # a robot
 
 `ros2 launch ros2_pilco ros2_pilco.launch.py --show-args` lists the arguments.
 """

@@ -3,6 +3,7 @@ project(ros2_pilco_msgs)
 
 find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
+find_package(builtin_interfaces REQUIRED)
 find_package(std_msgs REQUIRED)
 find_package(action_msgs REQUIRED)
 
@@ -15,6 +16,7 @@ set(msg_files
 )
 set(srv_files
   "srv/Retrain.srv"
+  "srv/ResetEpisode.srv"
 )
 set(action_files
   "action/Relearn.action"
@@ -24,7 +26,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   ${msg_files}
   ${srv_files}
   ${action_files}
-  DEPENDENCIES std_msgs action_msgs
+  DEPENDENCIES builtin_interfaces std_msgs action_msgs
 )
 
 # Building against the PyPI ROS 2 wheels (not /opt/ros): their exported CMake

@@ -149,7 +149,8 @@ def launch_specs(args: argparse.Namespace):
         if node not in overrides or not key or not _:
             raise SystemExit(f"--param wants NODE:KEY=VALUE with NODE in {sorted(NODE_MODULES)}, got {item!r}")
         overrides[node][key] = value
-    return node_specs(args.nodes, namespace=args.namespace, params_file=params, overrides=overrides,
+    nodes = [args.plant_node if n == "plant" else n for n in args.nodes]
+    return node_specs(nodes, namespace=args.namespace, params_file=params, overrides=overrides,
                       blas_threads=args.blas_threads, sim_time=args.sim_time, scenario=args.scenario)
 
 
@@ -186,6 +187,12 @@ def cmd_relearn(args: argparse.Namespace) -> int:
 
     return relearn_main(sigma_pi=args.sigma_pi, warm_start_trials=args.warm_start, variance_trial=args.variance_trial,
                         reason=args.reason, namespace=args.namespace, timeout=args.timeout, cancel=args.cancel)
+
+
+def cmd_confirm_reset(args: argparse.Namespace) -> int:
+    from ros2_pilco.nodes.confirm import main as confirm_main
+
+    return confirm_main(namespace=args.namespace, bridge=args.bridge, timeout=args.timeout)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -277,6 +284,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--scenario", default=DEFAULT_SCENARIO, help="scenario name or YAML file, given to every node")
     sp.add_argument("--params", default=None, help="ROS 2 parameters YAML (default: the packaged config/pilco.yaml)")
     sp.add_argument("--nodes", nargs="+", default=list(DEFAULT_NODES), help="which nodes to start")
+    sp.add_argument("--plant-node", choices=("plant", "bridge"), default="plant",
+                    help="the node in the plant's place: the simulation, or the bridge to a robot (docs/robot.md)")
     sp.add_argument("--namespace", default=DEFAULT_NAMESPACE, help="namespace of the whole graph")
     sp.add_argument("--sim-time", default="auto", choices=SIM_TIME_CHOICES,
                     help="use_sim_time of every node; auto: on when the simulated plant is started (it "
@@ -296,6 +305,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_launch_arguments(sp)
     sp.set_defaults(func=cmd_launch)
+
+    sp = sub.add_parser("confirm-reset", help="confirm an operator reset: the robot is in its initial state",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                        description="A robot bridge with reset.mode operator waits, at every new episode, until a "
+                                    "person has brought the robot to its initial state and confirms here.")
+    sp.add_argument("--namespace", default="/pilco")
+    sp.add_argument("--bridge", default="bridge", help="the bridge node's name (relative to --namespace)")
+    sp.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the bridge")
+    sp.set_defaults(func=cmd_confirm_reset)
 
     sp = sub.add_parser("echo", help="print messages of a topic (like `ros2 topic echo`)",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)

@@ -33,6 +33,7 @@ NODE_MODULES = {
     "controller": "ros2_pilco.nodes.controller",
     "monitor": "ros2_pilco.nodes.monitor",
     "learner": "ros2_pilco.nodes.learner",
+    "bridge": "ros2_pilco.nodes.bridge",  # in place of the plant: a robot (--nodes bridge controller monitor learner)
 }
 DEFAULT_NODES = ("plant", "controller", "monitor", "learner")
 DEFAULT_NAMESPACE = "/pilco"
@@ -182,6 +183,7 @@ LAUNCH_ARGUMENTS: tuple[tuple[str, str, str], ...] = (
     ("params_file", "", "ROS 2 parameters YAML (default: the packaged config/pilco.yaml)"),
     ("scenario", DEFAULT_SCENARIO, "scenario name or YAML path, given to every node"),
     ("nodes", " ".join(DEFAULT_NODES), "which nodes to start (space-separated)"),
+    ("plant_node", "plant", "the node in the plant's place: plant (the simulation) or bridge (a robot)"),
     ("use_sim_time", "auto", "auto: simulated time (/clock) when the simulated plant is started; true | false"),
     ("respawn", "false", "restart a node that dies"),
     ("blas_threads", "1", "BLAS/OpenMP threads per node unless the environment sets them (0: leave it alone)"),
@@ -239,7 +241,10 @@ def launch_file_nodes(arguments: Mapping[str, str], *, packaged_params: str) -> 
         blas = int(a["blas_threads"])
     except ValueError:
         raise ValueError(f"launch argument blas_threads:={a['blas_threads']!r}: expected an integer") from None
-    graph = describe(a["nodes"].replace(",", " ").split(), namespace=a["namespace"], scenario=a["scenario"],
+    if a["plant_node"] not in ("plant", "bridge"):
+        raise ValueError(f"launch argument plant_node:={a['plant_node']!r}: expected plant or bridge")
+    names = [a["plant_node"] if n == "plant" else n for n in a["nodes"].replace(",", " ").split()]
+    graph = describe(names, namespace=a["namespace"], scenario=a["scenario"],
                      sim_time=a["use_sim_time"].strip().lower(), blas_threads=blas)
     respawn = _flag("respawn", a["respawn"])
     params = a["params_file"] or packaged_params

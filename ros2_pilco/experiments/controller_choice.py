@@ -18,7 +18,6 @@ import numpy as np
 
 from ros2_pilco.core.backend import enable_jax_x64
 from ros2_pilco.core.config.scenario import load_scenario
-from ros2_pilco.core.sim.plants import make_plant
 from ros2_pilco.experiments.common import (
     QUICK_LEARNING,
     Progress,
@@ -99,7 +98,7 @@ def _bounds(cases: Sequence[Case], quick: bool, overrides: dict[str, Any]) -> di
         full = open_loop_optimum(scn)
         if full is None or scn.cost.weights is None:  # non-linear plant
             continue
-        positions = make_plant(scn.plant.name, **scn.plant.params).joint_position_idx
+        positions = [scn.plant.state_names.index(j.position) for j in scn.plant.joints]
         position_only = [w if i in positions else 0.0 for i, w in enumerate(scn.cost.weights)]
         pos = open_loop_optimum(scn.with_overrides({"cost.weights": position_only}))
         out[c.name] = {"cost": full[0], "position_cost": pos[0] if pos is not None else float("nan")}

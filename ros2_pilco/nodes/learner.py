@@ -84,7 +84,9 @@ def _specs(scn: Any) -> list[ParamSpec]:
                   read_only=True),
         ParamSpec("variance_trial_duration", float(scn.apilco.variance_trial_duration), "seconds of zero input "
                   "of a variance trial (Eq. 7-5; at least apilco.window samples)", 0.0, 36000.0),
-        ParamSpec("plant_reset_service", "plant/reset", "Trigger service that resets the plant"),
+        ParamSpec("plant_reset_service", "plant/reset", "ResetEpisode service of the plant or robot bridge"),
+        ParamSpec("reset_timeout", 0.0, "seconds to wait for a new episode (0: while the reset service is there; "
+                  "a homing routine or an operator may take minutes)", 0.0, 1e6),
         ParamSpec("controller_node", "controller", "node whose 'mode' parameter is set for each trial"),
         ParamSpec("service_timeout", 10.0, "seconds to wait for a service or parameter answer", 0.1, 3600.0),
         ParamSpec("trial_timeout", 0.0, "wall seconds allowed per trial (0: 3 H dt + 30)", 0.0, 1e6),
@@ -100,7 +102,7 @@ class LearnerNode(Node):
     def __init__(self) -> None:
         super().__init__("learner")
         self.scn = scn = declare_scenario(self)
-        self.jm = conv.JointMap.for_plant(scn.plant.name, scn.control_dim)
+        self.jm = conv.JointMap.for_scenario(scn)
         self.specs = _specs(scn)
         v = self.values = declare(self, self.specs)
         self.params = ParamWatcher(self, self.specs, v)
@@ -124,6 +126,7 @@ class LearnerNode(Node):
         self.message, self.solved, self.sigma_pi = "", False, float(v["sigma_pi"])
         self.data_points, self.model_s, self.policy_s = 0, 0.0, 0.0
         self.outcome: Outcome | None = None
+        self._before_wait: tuple[str, str] = ("", "")
         self.cancelled = 0  # the last session cancelled
         self.progress = ProgressHooks(v["max_trials"], lambda p: None)
 
@@ -139,7 +142,8 @@ class LearnerNode(Node):
         self.action = ActionServer(self, Relearn, "~/relearn", self._execute, goal_callback=self._on_goal,
                                    cancel_callback=lambda _: CancelResponse.ACCEPT, callback_group=srv)
         self.world = RosTrials(self, self.values, scn.dt, self._check_stop, self._publish_policy,
-                               lambda: self.acks.get("policy"), lambda: self.policy, srv)
+                               lambda: self.acks.get("policy"), lambda: self.policy, self._waiting, srv,
+                               reset_mode=scn.plant.reset.mode)
         steady_timer(self, v["status_period"], self._publish_status, callback_group=misc)
         self._start_up()
 
@@ -309,6 +313,17 @@ class LearnerNode(Node):
     def _publish_policy(self, policy: Any, trial: int) -> tuple[int, int]:
         self.pub_policy.publish(conv.policy_msg(policy, session=self.session, trial=trial))
         return self.session, trial
+
+    def _waiting(self, message: str | None) -> None:
+        """The plant's reset takes long (a homing routine, a person): show it, or that it is over."""
+        p = self.progress.progress
+        if message is not None:
+            self._before_wait = (p.phase, self.message)
+            p.phase, self.message = "waiting_for_reset", message
+            self.get_logger().info(message)
+        elif p.phase == "waiting_for_reset":
+            p.phase, self.message = self._before_wait
+        self._publish_status()
 
     def _operate(self, policy: Any) -> None:
         """Continuous operation: the controller runs ``policy`` (zero input without one), we keep recording."""

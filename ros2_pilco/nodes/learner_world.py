@@ -2,7 +2,8 @@
 
 :class:`RosTrials` is the :class:`~ros2_pilco.core.learning.runner.TrialRunner` of the learner
 node. For a trial it publishes the policy (and waits until the controller reports it), sets
-the controller's ``mode`` (SetParameters), resets the plant (``plant/reset``) and assembles
+the controller's ``mode`` (SetParameters), asks the plant for a new episode (``plant/reset``,
+ros2_pilco_msgs/ResetEpisode) and assembles
 the trial from the ``joint_states`` stream (:class:`Collector`). A trial that cannot be
 recorded (a gap in the stream, a foreign reset, a timeout, a service error) is retried up
 to ``max_trial_retries`` times. Everything here runs in the learner's worker thread.
@@ -18,7 +19,7 @@ import numpy as np
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from std_srvs.srv import Trigger
+from ros2_pilco_msgs.srv import ResetEpisode
 
 from ros2_pilco.core.learning.runner import Trial, TrialSpec
 from ros2_pilco.core.policy.deployable import Policy
@@ -101,7 +102,7 @@ class RosTrials:
     def __init__(self, node: Node, values: dict[str, Any], dt: float, check_stop: Callable[[], None],
                  publish_policy: Callable[[Policy, int], tuple[int, int]],
                  acked: Callable[[], tuple[int, int] | None], operating: Callable[[], Policy | None],
-                 callback_group: Any) -> None:
+                 waiting: Callable[[str | None], None], callback_group: Any, reset_mode: str = "simulated") -> None:
         self.node = node
         self.values = values
         self.dt, self.dt_ns = dt, conv.dt_ns(dt)
@@ -109,9 +110,11 @@ class RosTrials:
         self.publish_policy = publish_policy
         self.acked = acked
         self.operating = operating
+        self.waiting, self.reset_mode = waiting, reset_mode
         self.collector: Collector | None = None
         self.trial_index = 0  # set by the node before each trial (journal naming)
-        self.reset_client = node.create_client(Trigger, values["plant_reset_service"], callback_group=callback_group)
+        self.reset_client = node.create_client(ResetEpisode, values["plant_reset_service"],
+                                               callback_group=callback_group)
         self.ctrl_params = AsyncParameterClient(node, values["controller_node"], callback_group=callback_group)
         name = values["controller_node"]
         self.controller_fqn = name if name.startswith("/") else f"{node.get_namespace().rstrip('/')}/{name}"
@@ -143,7 +146,7 @@ class RosTrials:
         self.set_controller_mode(mode)
         c = Collector(spec.steps, self.dt_ns)
         self.collector = c
-        _, _, stamp = self._reset_plant()
+        _, _, stamp = self._reset_plant(spec.kind)
         c.arm(stamp)
         timeout = self.values["trial_timeout"] or 3 * spec.steps * self.dt + 30
         self.wait(c.done.is_set, timeout, f"{spec.steps} samples of the trial")
@@ -183,14 +186,50 @@ class RosTrials:
                 raise
             self.node.get_logger().warning(f"could not set the controller to {mode}")
 
-    def _reset_plant(self) -> tuple[int, int, int]:
-        self.wait(self.reset_client.service_is_ready, self.values["service_timeout"],
-                  f"service {self.reset_client.srv_name}")
-        res = self._call(self.reset_client.call_async(Trigger.Request()), "plant reset")
+    def _reset_plant(self, kind: str) -> tuple[int, int, int]:
+        """Ask the plant (or the robot bridge) for a new episode: (episode, first sample, its stamp in ns).
+
+        A reset that takes longer than a second (a homing routine, an operator) is shown as
+        phase ``waiting_for_reset``; it may take up to ``reset_timeout`` s (0: as long as the
+        reset service is there).
+        """
+        v, client = self.values, self.reset_client
+        self.wait(client.service_is_ready, v["service_timeout"], f"service {client.srv_name}")
+        future = client.call_async(ResetEpisode.Request(reason=f"trial {self.trial_index} ({kind})"))
+        timeout, start = float(v["reset_timeout"]), time.monotonic()
+        seen, waiting = start, False  # when the reset service was last seen in the graph
+        try:
+            while not future.done():
+                self.check_stop()
+                now = time.monotonic()
+                if timeout and now - start > timeout:
+                    raise TrialFailed(f"no new episode within reset_timeout {timeout:g} s")
+                if client.service_is_ready():
+                    seen = now
+                elif now - seen > 3.0:
+                    raise TrialFailed(f"the reset service {client.srv_name} went away during the reset")
+                if now - start > 1.0 and not waiting:
+                    how = self.reset_mode
+                    waiting = True
+                    self.waiting(f"waiting for {client.srv_name} to start an episode ({how} reset" + (
+                        ": confirm with `ros2-pilco confirm-reset` once the plant is in its initial state)"
+                        if how == "operator" else ")"))
+                time.sleep(0.01)
+        finally:
+            if waiting:
+                self.waiting(None)
+        try:
+            res = future.result()
+        except Exception as e:  # noqa: BLE001
+            raise TrialFailed(f"plant reset failed: {e}") from None
         if not res.success:
             raise TrialFailed(f"plant reset failed: {res.message}")
+        if not res.initial_state_in_distribution:
+            self.node.get_logger().warning(
+                f"episode {res.episode} starts outside the scenario's initial distribution (Mahalanobis distance "
+                f"{res.initial_state_distance:.2f}): {list(res.initial_state)}")
         try:
-            return conv.parse_reset_message(res.message)
+            return conv.episode_from_response(res, self.dt_ns)
         except ValueError as e:
             raise TrialFailed(str(e)) from None
 

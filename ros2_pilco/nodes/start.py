@@ -27,7 +27,7 @@ import sys  # noqa: E402
 from types import ModuleType  # noqa: E402
 from typing import Sequence  # noqa: E402
 
-NODES = ("plant", "controller", "monitor", "learner")
+NODES = ("plant", "controller", "monitor", "learner", "bridge")
 
 
 def _interrupted(signum: int, frame: object) -> None:
@@ -69,6 +69,10 @@ def monitor() -> int:
 
 def learner() -> int:
     return start("learner")
+
+
+def bridge() -> int:
+    return start("bridge")
 
 
 if __name__ == "__main__":

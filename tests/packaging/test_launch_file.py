@@ -104,6 +104,8 @@ def test_with_their_defaults_both_start_the_four_nodes_on_simulated_time():
     (["--nodes", "plant", "controller", "--sim-time", "false", "--blas-threads", "2"],
      {"nodes": "plant controller", "use_sim_time": "false", "blas_threads": "2"}, False),
     (["--nodes", "controller", "--sim-time", "true"], {"nodes": "controller", "use_sim_time": "true"}, True),
+    (["--plant-node", "bridge", "--scenario", "robot.yaml"], {"plant_node": "bridge", "scenario": "robot.yaml"},
+     False),  # the bridge in the plant's place: a robot on wall time
 ])
 def test_the_same_choices_give_the_same_graph(argv, arguments, sim_time, monkeypatch):
     monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
@@ -117,7 +119,8 @@ def test_every_launch_argument_defaults_to_the_launchers_default():
     cli_default = {"namespace": args.namespace, "scenario": args.scenario, "nodes": " ".join(args.nodes),
                    "use_sim_time": args.sim_time, "respawn": str(args.respawn).lower(),
                    "blas_threads": str(args.blas_threads), "params_file": args.params or "",
-                   "record": args.record or "", "dashboard": "" if args.dashboard is None else str(args.dashboard)}
+                   "plant_node": args.plant_node, "record": args.record or "",
+                   "dashboard": "" if args.dashboard is None else str(args.dashboard)}
     assert {name: default for name, default, _ in LAUNCH_ARGUMENTS} == cli_default
     assert Launcher([]).respawn_delay == RESPAWN_DELAY
 

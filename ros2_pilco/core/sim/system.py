@@ -9,7 +9,7 @@ import numpy as np
 from ros2_pilco.core.config.scenario import Scenario
 from ros2_pilco.core.learning.runner import Trial, TrialSpec
 from ros2_pilco.core.learning.session import PilcoSession, measurement_noise
-from ros2_pilco.core.sim.plants import make_plant, rollout_trial
+from ros2_pilco.core.sim.plants import plant_from_settings, rollout_trial
 
 PolicyFn = Callable[[np.ndarray, float], np.ndarray]
 
@@ -21,7 +21,8 @@ class SimulatedSystem:
     def __init__(self, scn: Scenario, rng: np.random.Generator, schedule: Any = None) -> None:
         self.scn = scn
         self.rng = rng
-        self.plant = make_plant(scn.plant.name, **dict(scn.plant.params))
+        p = scn.plant
+        self.plant = plant_from_settings(p.model, dict(p.params), p.state_names, p.control_dim, p.name)
         self.noise, self.schedule = measurement_noise(scn)
         if schedule is not None:
             self.schedule = schedule
