@@ -45,7 +45,7 @@
     scenario: cartpole            # scenario name or YAML path (read-only)
     mode: zero                    # zero | random (uniform in +-u_max, seeded) | policy (last valid policy)
     diagnostics_period: 1.0       # s between /diagnostics messages (mode, counters, decision latency)
-    latency_log_period: 10.0      # s between decision-latency log lines; 0: never
+    latency_log_period: 10.0      # s between decision-latency lines at debug level (also on /diagnostics); 0: never
     #   u_max: 10.0               # amplitude of random commands, at most max_effort (scenario controller.u_max)
     #   max_effort: [10.0]        # hard actuator limit per control: every command is clamped to it and a policy
                                   # whose u_max exceeds it is rejected (read-only; scenario plant.max_effort;

@@ -61,7 +61,8 @@ class ControllerNode(Node):
                       1e-9, top),
             ParamSpec("seed", int(scn.seed), "seed of the random-mode generator", 0, 2**31 - 1, read_only=True),
             ParamSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages", 0.05, 3600.0),
-            ParamSpec("latency_log_period", 10.0, "seconds between latency log lines (0: never)", 0.0, 3600.0),
+            ParamSpec("latency_log_period", 10.0, "seconds between latency lines at debug level (0: never; the "
+                      "figures are on /diagnostics)", 0.0, 3600.0),
         ]
         v = declare(self, self.specs)
         self.params = ParamWatcher(self, self.specs, v, apply=self._apply)
@@ -194,7 +195,7 @@ class ControllerNode(Node):
             return
         self.logged_steps = self.counts["steps"]
         recv, cb = _stats_ms(self.lat_recv), _stats_ms(self.lat_cb)
-        self.get_logger().info(
+        self.get_logger().debug(
             f"decision latency over the last {len(self.lat_cb)} steps: receive->publish mean "
             f"{recv['mean']:.3f} ms p99 {recv['p99']:.3f} ms max {recv['max']:.3f} ms; callback mean "
             f"{cb['mean']:.3f} ms p99 {cb['p99']:.3f} ms; steps={self.counts['steps']} "

@@ -364,11 +364,11 @@ class PlantNode(Node):
         within, dist = initial_state_check(self.y, i0.mu0, i0.sigma0, self._sigma_now())
         conv.fill_reset_response(response, self.episode, self.k, self.k * self.dt_ns, self.y, within, dist)
         why = f" ({request.reason})" if request.reason else ""
-        self.get_logger().info(f"reset{why}: {response.message}")
+        self.get_logger().debug(f"reset{why}: {response.message}")
         return response
 
     def _log_counts(self) -> None:
-        self.get_logger().info("plant counters: " + ", ".join(f"{k}={v}" for k, v in self.counts.items())
+        self.get_logger().debug("plant counters: " + ", ".join(f"{k}={v}" for k, v in self.counts.items())
                                + f", sigma={self._sigma_now():g}")
 
 

@@ -100,6 +100,5 @@ def test_modes_policy_validation_bad_states_and_diagnostics(ros):
     # measured and reported (speed is a benchmark's business, not a wall-clock limit here)
     assert 0 < float(d["latency_callback_ms_mean"]) <= float(d["latency_callback_ms_max"]) < float("inf")
     assert float(d["latency_recv_to_pub_ms_mean"]) > 0
-    wait_until(lambda: "decision latency over the last" in ctrl.output(), 10, "latency log line")
     assert "jax loaded: False" in ctrl.output()
     assert ctrl.stop() == 0, ctrl.output()

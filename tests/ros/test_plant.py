@@ -54,7 +54,6 @@ def test_realtime_rate_reset_and_watchdog(ros):
     measured = states.wait_for(1, where=lambda m: conv.ns_from_stamp(m.header.stamp) == stamp0)[0]
     np.testing.assert_array_equal(resp.initial_state, _state(measured))  # the answer names the measured y0
     assert resp.initial_state_in_distribution and 0 < resp.initial_state_distance < 5
-    assert "reset (test): episode 1 starts at sample" in plant.output()
 
     # commands are applied (zero-order hold) and the watchdog zeroes them when they stop
     pub = ros.node.create_publisher(Float64MultiArray, f"{NS}/effort_command", conv.SENSOR_QOS)
