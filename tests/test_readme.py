@@ -70,7 +70,10 @@ def test_every_ros2_pilco_subcommand_in_the_readme_has_a_working_help():
 
 def test_scripts_and_files_the_readme_names_exist():
     for line in shell_lines():
-        for word in shlex.split(line.split("|")[0]):
+        words = shlex.split(line.split("|")[0])
+        if not words or not (words[0].startswith("scripts/") or Path(words[0]).name == "ros2-pilco"):
+            continue  # a workspace command (git, ln, colcon, source): its paths are the user's
+        for word in words:
             if word.startswith("scripts/"):
                 assert (ROOT / word).is_file() and (ROOT / word).stat().st_mode & 0o111, word
             elif word.startswith(("docs/", "ros2_pilco/", "security/", "launch/")):

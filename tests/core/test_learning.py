@@ -56,7 +56,7 @@ def test_learn_rejects_bad_scenario_with_a_clear_error(tmp_path, capsys):
 
 
 def test_handover_prefers_the_last_success_then_the_cheapest_or_in_relearning_the_last_eligible_policy():
-    from ros2_pilco.core.learning.session import handover_index
+    from ros2_pilco.core.learning.rules import handover_index
 
     assert handover_index([]) is None
     # a first session: every policy is eligible
@@ -70,7 +70,7 @@ def test_handover_prefers_the_last_success_then_the_cheapest_or_in_relearning_th
 
 
 def test_a_relearned_policy_succeeds_only_at_no_more_than_the_old_policys_cost():
-    from ros2_pilco.core.learning.session import relearn_success
+    from ros2_pilco.core.learning.rules import relearn_success
 
     assert relearn_success(True, 14.0, [15.0, 16.0]) and not relearn_success(True, 16.0, [15.0, 16.0])
     assert not relearn_success(False, 1.0, [15.0])
@@ -93,7 +93,7 @@ def _scripted(results):
 
 
 def test_a_relearned_policy_must_pass_its_confirmation_trials():
-    from ros2_pilco.core.learning.session import Verdict, judge_relearned
+    from ros2_pilco.core.learning.rules import Verdict, judge_relearned
 
     old = [15.0, 16.0]  # the old policy's warm-start trials: mean 15.5
     run, kinds = _scripted([(True, 9.0), (True, 12.0), (True, 11.0)])

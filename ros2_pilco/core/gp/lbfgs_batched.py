@@ -100,98 +100,122 @@ def minimise_batched(
         raise ValueError(f"x0 must be a finite [B, P] array, got shape {x0.shape}")
     if max_iter < 1 or memory < 1:
         raise ValueError(f"need max_iter >= 1 and memory >= 1, got {max_iter}, {memory}")
-    lo, hi = bounds
-    b, p = x0.shape
-    x = np.clip(x0, lo, hi)
-    S, Yh, rho = np.zeros((b, memory, p)), np.zeros((b, memory, p)), np.zeros((b, memory))
-    its, nev = np.zeros(b, dtype=int), np.ones(b, dtype=int)
-    status = np.array(["running"] * b, dtype=object)
-    f, g = (np.asarray(a, dtype=float) for a in fun_vg(x, np.arange(b)))
-    rounds = 1
-    bad = ~np.isfinite(f) | ~np.all(np.isfinite(g), axis=1)
-    status[bad] = "non_finite_start"
-    f = np.where(bad, np.inf, f)
-    status[~bad & (_projected_gradient(x, g, lo, hi) <= gtol)] = "gtol"
-    d, t = np.zeros((b, p)), np.zeros(b)
-    steepest = np.zeros(b, dtype=bool)  # current direction is -g (memory was empty)
-    backtracks = np.zeros(b, dtype=int)
+    run = _Lockstep(fun_vg, x0, bounds, max_iter, memory, gtol, ftol, max_backtracks)
+    while run.step():
+        pass
+    return run.result()
 
-    def new_direction(idx: np.ndarray) -> None:
+
+class _Lockstep:
+    """The state of B L-BFGS problems run in lock step: one trial point per running problem
+    and round, accepted by an Armijo test or backtracked (:func:`minimise_batched`)."""
+
+    def __init__(self, fun_vg: BatchedValueGrad, x0: np.ndarray, bounds: tuple[float, float], max_iter: int,
+                 memory: int, gtol: float, ftol: float, max_backtracks: int) -> None:
+        self.fun_vg, (self.lo, self.hi) = fun_vg, bounds
+        self.max_iter, self.gtol, self.ftol, self.max_backtracks = max_iter, gtol, ftol, max_backtracks
+        b, p = x0.shape
+        self.x = np.clip(x0, self.lo, self.hi)
+        self.S, self.Yh, self.rho = np.zeros((b, memory, p)), np.zeros((b, memory, p)), np.zeros((b, memory))
+        self.its, self.nev = np.zeros(b, dtype=int), np.ones(b, dtype=int)
+        self.status = np.array(["running"] * b, dtype=object)
+        f, self.g = (np.asarray(a, dtype=float) for a in fun_vg(self.x, np.arange(b)))
+        self.rounds = 1
+        bad = ~np.isfinite(f) | ~np.all(np.isfinite(self.g), axis=1)
+        self.status[bad] = "non_finite_start"
+        self.f = np.where(bad, np.inf, f)
+        self.status[~bad & (_projected_gradient(self.x, self.g, self.lo, self.hi) <= gtol)] = "gtol"
+        self.d, self.t = np.zeros((b, p)), np.zeros(b)
+        self.steepest = np.zeros(b, dtype=bool)  # current direction is -g (memory was empty)
+        self.backtracks = np.zeros(b, dtype=int)
+        first = np.flatnonzero(self.status == "running")
+        if first.size:
+            self.new_direction(first)
+
+    def new_direction(self, idx: np.ndarray) -> None:
         """Direction and first trial step for problems idx (after an accepted step or a reset)."""
-        xi, gi = x[idx], g[idx]
+        lo, hi = self.lo, self.hi
+        xi, gi = self.x[idx], self.g[idx]
         free = ~(((xi <= lo) & (gi > 0)) | ((xi >= hi) & (gi < 0)))
         q = np.where(free, gi, 0.0)
-        di = -np.where(free, _two_loop(q, S[idx], Yh[idx], rho[idx]), 0.0)
-        empty = rho[idx, -1] == 0
+        di = -np.where(free, _two_loop(q, self.S[idx], self.Yh[idx], self.rho[idx]), 0.0)
+        empty = self.rho[idx, -1] == 0
         uphill = np.einsum("kp,kp->k", di, gi) >= 0  # cannot happen with exact arithmetic
-        rho[idx[uphill]], S[idx[uphill]], Yh[idx[uphill]] = 0.0, 0.0, 0.0
+        self.rho[idx[uphill]], self.S[idx[uphill]], self.Yh[idx[uphill]] = 0.0, 0.0, 0.0
         di = np.where(uphill[:, None], -q, di)
         sd = empty | uphill
         norm = np.linalg.norm(di, axis=1)
-        d[idx] = di
-        t[idx] = np.where(sd, np.minimum(1.0, 1.0 / np.where(norm > 0, norm, 1.0)), 1.0)  # as L-BFGS-B
-        steepest[idx] = sd
-        backtracks[idx] = 0
+        self.d[idx] = di
+        self.t[idx] = np.where(sd, np.minimum(1.0, 1.0 / np.where(norm > 0, norm, 1.0)), 1.0)  # as L-BFGS-B
+        self.steepest[idx] = sd
+        self.backtracks[idx] = 0
 
-    first = np.flatnonzero(status == "running")
-    if first.size:
-        new_direction(first)
-    while True:
-        act = np.flatnonzero(status == "running")
+    def step(self) -> bool:
+        """One round: a trial point for every running problem; False once none runs."""
+        act = np.flatnonzero(self.status == "running")
         if act.size == 0:
-            break
-        xt = np.clip(x[act] + t[act, None] * d[act], lo, hi)
-        ft, gt = (np.asarray(a, dtype=float) for a in fun_vg(xt, act))
-        rounds += 1
-        nev[act] += 1
+            return False
+        xt = np.clip(self.x[act] + self.t[act, None] * self.d[act], self.lo, self.hi)
+        ft, gt = (np.asarray(a, dtype=float) for a in self.fun_vg(xt, act))
+        self.rounds += 1
+        self.nev[act] += 1
         finite = np.isfinite(ft) & np.all(np.isfinite(gt), axis=1)
-        step = xt - x[act]
-        pred = np.einsum("kp,kp->k", g[act], step)  # predicted first-order change (< 0 normally)
-        f_old = f[act]
+        step = xt - self.x[act]
+        pred = np.einsum("kp,kp->k", self.g[act], step)  # predicted first-order change (< 0 normally)
+        f_old = self.f[act]
         armijo = ft <= f_old + ARMIJO_C1 * np.minimum(pred, 0.0)
         # below the ftol resolution any non-increase is accepted (and then stops on ftol)
-        flat = (ft <= f_old) & (-pred <= ftol * np.maximum(np.abs(f_old), 1.0))
+        flat = (ft <= f_old) & (-pred <= self.ftol * np.maximum(np.abs(f_old), 1.0))
         ok = finite & (armijo | flat)
-
         if ok.any():
-            acc, s, y = act[ok], step[ok], gt[ok] - g[act[ok]]
-            sy, yy = np.einsum("kp,kp->k", s, y), np.einsum("kp,kp->k", y, y)
-            kk = sy > _CURVATURE_EPS * yy
-            keep = acc[kk]
-            S[keep] = np.concatenate([S[keep, 1:], s[kk, None]], axis=1)
-            Yh[keep] = np.concatenate([Yh[keep, 1:], y[kk, None]], axis=1)
-            rho[keep] = np.concatenate([rho[keep, 1:], 1.0 / sy[kk, None]], axis=1)
-            x[acc], f[acc], g[acc] = xt[ok], ft[ok], gt[ok]
-            its[acc] += 1
-            scale = np.maximum(np.maximum(np.abs(f_old[ok]), np.abs(ft[ok])), 1.0)
-            small = f_old[ok] - ft[ok] <= ftol * scale
-            pg = _projected_gradient(x[acc], g[acc], lo, hi) <= gtol
-            status[acc[small]] = "ftol"
-            status[acc[pg]] = "gtol"
-            status[acc[(its[acc] >= max_iter) & ~small & ~pg]] = "max_iter"
-            cont = acc[status[acc] == "running"]
-            if cont.size:
-                new_direction(cont)
-
+            self._accept(act[ok], xt[ok], ft[ok], gt[ok], step[ok], f_old[ok])
         if not ok.all():
-            rej, fin, pr, fr = act[~ok], finite[~ok], pred[~ok], ft[~ok]
-            backtracks[rej] += 1
-            over = backtracks[rej] > max_backtracks
-            status[rej[over & steepest[rej]]] = "line_search"
-            # a predicted decrease below the ftol resolution cannot make progress (f is at its
-            # round-off floor): stop as converged instead of backtracking into the noise
-            status[rej[fin & (-pr <= ftol * np.maximum(np.abs(f[rej]), 1.0))]] = "ftol"
-            # minimiser of the quadratic through f(0), slope pred / t and f(t), kept in [0.1 t, 0.5 t];
-            # a non-finite trial point shrinks the step tenfold
-            tt = t[rej]
-            curv = np.where(fin, fr - f[rej] - pr, 0.0)
-            tq = -pr * tt / (2.0 * np.where(curv > 0, curv, 1.0))
-            tq = np.where(curv > 0, np.clip(tq, 0.1 * tt, 0.5 * tt), 0.5 * tt)
-            t[rej] = np.where(fin, tq, 0.1 * tt)
-            reset = rej[over & ~steepest[rej]]  # the quasi-Newton direction failed: forget the memory
-            if reset.size:
-                rho[reset], S[reset], Yh[reset] = 0.0, 0.0, 0.0
-                new_direction(reset)
+            self._backtrack(act[~ok], finite[~ok], pred[~ok], ft[~ok])
+        return True
 
-    conv = np.isin(status, ("gtol", "ftol"))
-    return BatchedResult(x, f, g, its, nev, conv, tuple(str(s) for s in status), rounds)
+    def _accept(self, acc: np.ndarray, xt: np.ndarray, ft: np.ndarray, gt: np.ndarray, s: np.ndarray,
+                f_old: np.ndarray) -> None:
+        """Take the accepted trial points, update the memory, and decide who stops."""
+        y = gt - self.g[acc]
+        sy, yy = np.einsum("kp,kp->k", s, y), np.einsum("kp,kp->k", y, y)
+        kk = sy > _CURVATURE_EPS * yy
+        keep = acc[kk]
+        self.S[keep] = np.concatenate([self.S[keep, 1:], s[kk, None]], axis=1)
+        self.Yh[keep] = np.concatenate([self.Yh[keep, 1:], y[kk, None]], axis=1)
+        self.rho[keep] = np.concatenate([self.rho[keep, 1:], 1.0 / sy[kk, None]], axis=1)
+        self.x[acc], self.f[acc], self.g[acc] = xt, ft, gt
+        self.its[acc] += 1
+        scale = np.maximum(np.maximum(np.abs(f_old), np.abs(ft)), 1.0)
+        small = f_old - ft <= self.ftol * scale
+        pg = _projected_gradient(self.x[acc], self.g[acc], self.lo, self.hi) <= self.gtol
+        self.status[acc[small]] = "ftol"
+        self.status[acc[pg]] = "gtol"
+        self.status[acc[(self.its[acc] >= self.max_iter) & ~small & ~pg]] = "max_iter"
+        cont = acc[self.status[acc] == "running"]
+        if cont.size:
+            self.new_direction(cont)
+
+    def _backtrack(self, rej: np.ndarray, fin: np.ndarray, pr: np.ndarray, fr: np.ndarray) -> None:
+        """Shorten the step of the rejected trial points (or give up, or forget the memory)."""
+        self.backtracks[rej] += 1
+        over = self.backtracks[rej] > self.max_backtracks
+        self.status[rej[over & self.steepest[rej]]] = "line_search"
+        # a predicted decrease below the ftol resolution cannot make progress (f is at its
+        # round-off floor): stop as converged instead of backtracking into the noise
+        self.status[rej[fin & (-pr <= self.ftol * np.maximum(np.abs(self.f[rej]), 1.0))]] = "ftol"
+        # minimiser of the quadratic through f(0), slope pred / t and f(t), kept in [0.1 t, 0.5 t];
+        # a non-finite trial point shrinks the step tenfold
+        tt = self.t[rej]
+        curv = np.where(fin, fr - self.f[rej] - pr, 0.0)
+        tq = -pr * tt / (2.0 * np.where(curv > 0, curv, 1.0))
+        tq = np.where(curv > 0, np.clip(tq, 0.1 * tt, 0.5 * tt), 0.5 * tt)
+        self.t[rej] = np.where(fin, tq, 0.1 * tt)
+        reset = rej[over & ~self.steepest[rej]]  # the quasi-Newton direction failed: forget the memory
+        if reset.size:
+            self.rho[reset], self.S[reset], self.Yh[reset] = 0.0, 0.0, 0.0
+            self.new_direction(reset)
+
+    def result(self) -> BatchedResult:
+        conv = np.isin(self.status, ("gtol", "ftol"))
+        return BatchedResult(self.x, self.f, self.g, self.its, self.nev, conv, tuple(str(s) for s in self.status),
+                             self.rounds)

@@ -233,40 +233,22 @@ class PilcoSession:
         ``relearning``: a relearning session (Section 7-3); its first search also runs from
         fresh controllers (:meth:`relearn_fresh_starts`).
         """
-        from ros2_pilco.core.policy.search import PolicySearchError, optimise_policy
+        from ros2_pilco.core.policy.search import PolicySearchError
 
         if self.model is None:
             raise RuntimeError("train_model() must run before optimise_policy()")
-        scn, ls = self.scenario, self.scenario.learning
-        budget = float(ls.policy_search_seconds if max_seconds is None else max_seconds)
-
-        def search(params, iters: int | None = None, seconds: float | None = None):
-            return optimise_policy(params, self.model, scn.initial_state.mu0, scn.initial_state.sigma0, self.spec,
-                                   max_iter=ls.policy_iters if iters is None else iters,
-                                   max_seconds=budget if seconds is None else seconds,
-                                   progress=progress, should_stop=should_stop,
-                                   obs_var=policy_input_variance(scn, self.sigma_pi))
-
-        def search_fresh(what: str, starts: int = 1):
-            """The search from a fresh controller (Eq. 4-1), or the best of ``starts`` screened
-            ones (:meth:`_screened_fresh_search`); None (logged) if it failed."""
-            try:
-                if starts > 1:
-                    return self._screened_fresh_search(search, starts, budget)
-                return search(initial_policy(scn, self.rng, self.sigma_pi).params)
-            except PolicySearchError as exc:
-                log.warning("%s failed: %s", what, exc)
-                return None
-
+        ls = self.scenario.learning
+        searches = _Searches(self, float(ls.policy_search_seconds if max_seconds is None else max_seconds),
+                             progress, should_stop)
         try:
-            res = search(self.policy.params)
+            res = searches.run(self.policy.params)
         except PolicySearchError as exc:
             log.error("policy search failed, keeping the previous policy: %s", exc)
             return {"seconds": 0.0, "predicted_cost": float("nan"), "ok": False, "message": str(exc)}
-        seconds, restarts, explored, fresh = res.seconds, 0, False, False
+        seconds, fresh = res.seconds, False
         starts = self.relearn_fresh_starts(relearning)
         for k in range(starts):
-            alt = search_fresh("relearning search from a fresh controller")
+            alt = searches.fresh("relearning search from a fresh controller")
             if alt is None:
                 break
             seconds += alt.seconds
@@ -275,6 +257,18 @@ class PilcoSession:
                      "fresh" if fresh else "from the policy at hand")
             if alt.predicted_cost < res.predicted_cost:
                 res, fresh = alt, True
+        res, fresh, extra, restarts, explored = self._restart(searches, res, fresh)
+        self.policy = Policy(res.policy, self.layout, self.policy.u_max, self.policy.sigma_pi)
+        self._fresh_policy = fresh
+        return {"seconds": seconds + extra, "predicted_cost": res.predicted_cost, "initial_cost": res.initial_cost,
+                "iterations": res.iterations, "evaluations": res.evaluations, "ok": True, "message": res.message,
+                "restarts": restarts, "explored": explored, "fresh": fresh, "fresh_starts": starts}
+
+    def _restart(self, searches: _Searches, res: Any, fresh: bool) -> tuple[Any, bool, float, int, bool]:
+        """Restarts from fresh controllers (:meth:`_restart_reason`), and on a stall the
+        exploration (:meth:`explore_on_stall`): (result, fresh, their seconds, restarts, explored)."""
+        ls = self.scenario.learning
+        seconds, restarts, explored = 0.0, 0, False
         stalled = self.stalled()
         explore = stalled and self.explore_on_stall()
         while restarts < ls.policy_restarts:
@@ -283,7 +277,7 @@ class PilcoSession:
                 break
             restarts += 1
             on_stall = stalled and restarts == 1
-            alt = search_fresh("restart of the policy search", ls.stall_fresh_starts if on_stall else 1)
+            alt = searches.fresh("restart of the policy search", ls.stall_fresh_starts if on_stall else 1)
             if alt is None:
                 break
             seconds += alt.seconds
@@ -293,16 +287,12 @@ class PilcoSession:
                 res, fresh = alt, True
             elif explore and restarts == 1 and alt.predicted_cost <= ls.restart_above * self.spec.horizon:
                 # not a fresh result still predicting near the maximum: its search never left the flat
-                # part of the saturating cost, and its trial would stay near the start (RBF-10 seed 1: 39.99)
+                # part of the saturating cost, and its trial would stay near the start
                 log.info("policy search: stalled at a cost above %.2f of the maximum; the next trial explores "
                          "with the fresh controller (predicted %.3f, the continued one %.3f)",
                          ls.stall_explore_above, alt.predicted_cost, res.predicted_cost)
                 res, explored, fresh = alt, True, True
-        self.policy = Policy(res.policy, self.layout, self.policy.u_max, self.policy.sigma_pi)
-        self._fresh_policy = fresh
-        return {"seconds": seconds, "predicted_cost": res.predicted_cost, "initial_cost": res.initial_cost,
-                "iterations": res.iterations, "evaluations": res.evaluations, "ok": True, "message": res.message,
-                "restarts": restarts, "explored": explored, "fresh": fresh, "fresh_starts": starts}
+        return res, fresh, seconds, restarts, explored
 
     def _screened_fresh_search(self, search, starts: int, budget: float):
         """The best of ``starts`` searches from fresh controllers (Eq. 4-1): each runs
@@ -388,6 +378,38 @@ class PilcoSession:
         if self.model is None:
             raise RuntimeError("no model trained yet")
         return model_arrays(self.model, self.layout, self.scenario.control_dim, self.sigma_pi)
+
+
+class _Searches:
+    """The policy searches of one step 3 on the session's model, with one wall-time budget per
+    search, the caller's progress and stop callbacks and the controller input noise."""
+
+    def __init__(self, pilco: PilcoSession, budget: float, progress: Any, should_stop: Any) -> None:
+        self.pilco, self.budget, self.progress, self.should_stop = pilco, budget, progress, should_stop
+
+    def run(self, params: Any, iters: int | None = None, seconds: float | None = None) -> Any:
+        from ros2_pilco.core.policy.search import optimise_policy
+
+        p, scn = self.pilco, self.pilco.scenario
+        return optimise_policy(params, p.model, scn.initial_state.mu0, scn.initial_state.sigma0, p.spec,
+                               max_iter=scn.learning.policy_iters if iters is None else iters,
+                               max_seconds=self.budget if seconds is None else seconds,
+                               progress=self.progress, should_stop=self.should_stop,
+                               obs_var=policy_input_variance(scn, p.sigma_pi))
+
+    def fresh(self, what: str, starts: int = 1) -> Any:
+        """The search from a fresh controller (Eq. 4-1), or the best of ``starts`` screened
+        ones (:meth:`PilcoSession._screened_fresh_search`); None (logged) if it failed."""
+        from ros2_pilco.core.policy.search import PolicySearchError
+
+        p = self.pilco
+        try:
+            if starts > 1:
+                return p._screened_fresh_search(self.run, starts, self.budget)
+            return self.run(initial_policy(p.scenario, p.rng, p.sigma_pi).params)
+        except PolicySearchError as exc:
+            log.warning("%s failed: %s", what, exc)
+            return None
 
 
 def model_arrays(model: GPPosterior, layout: StateLayout, action_dim: int,
