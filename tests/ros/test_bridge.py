@@ -19,8 +19,8 @@ from std_msgs.msg import Float64MultiArray, UInt64MultiArray
 from std_srvs.srv import Trigger
 
 from ros2_pilco.core.config.scenario import load_scenario
+from ros2_pilco.core.storage.learner_store import load_trial
 from ros2_pilco.nodes import conversions as conv
-from ros2_pilco.nodes.learner import load_trial
 from tests.ros.harness import wait_until
 from tests.ros.node_helpers import (
     NS,
