@@ -32,8 +32,8 @@ def _best_of(fn: Callable[[], Any], repeat: int) -> float:
 def _cartpole_data(n: int, rng: np.random.Generator, controller: str = "rbf", basis: int = 10):
     """n transitions of the cart-pole under random actions (trials of H = 40 from x0 ~ N(0, 0.1^2 I)).
 
-    The session's policy is a fresh ``controller`` with ``basis`` basis functions (the issue's
-    reference set-up is RBF-10; the cart-pole scenario's default is GP-100).
+    The session's policy is a fresh ``controller`` with ``basis`` basis functions (RBF-10 is the
+    thesis's and the toolbox's size; the cart-pole scenario's default is GP-100).
     """
     from ros2_pilco.core.learning.session import PilcoSession
     from ros2_pilco.core.sim.system import SimulatedSystem, collect_random

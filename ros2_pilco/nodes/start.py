@@ -7,7 +7,7 @@ with code 0 instead, until ``runtime.run_node`` installs the node's own handlers
 
 The interrupt must not be raised as an exception: one that arrives while a C extension
 initialises (rclpy's ``_rclpy_pybind11``) is turned by pybind11 into ``ImportError:
-initialization failed`` (CI, stop 11). Nothing is open yet that needs closing (the node
+initialization failed``. Nothing is open yet that needs closing (the node
 does not exist), so the handler ends the process at once.
 
 ``python -m ros2_pilco.nodes.start <node> [--ros-args ...]`` (the launcher), the

@@ -48,10 +48,11 @@ cost:                         # saturating cost on the pole-tip distance, Eqs. (
 controller:
   # GP controller (section 4-1): chosen in section 4-4 for the rest of the thesis, and its
   # sigma_eps,pi is the reference variance of the A-PILCO chi^2 test (Eq. 7-4).
-  # 100 basis functions as in the PILCO toolbox's cart-pole set-up. With the thesis's ten
-  # (section 4-3, 2.5 s trials) and 150 search iterations the 4 s swing-up stalled at trial
-  # costs ~27-35 in our runs, with either controller type; RBF-10 with 600 iterations is the
-  # cartpole_rbf scenario. `ros2-pilco experiment controller-choice` reruns section 4-3.
+  # 100 basis functions. The PILCO toolbox's cart-pole set-up (scenarios/cartPole/settings_cp.m)
+  # and the thesis use ten: that is the cartpole_toolbox scenario. With ten and 150 search
+  # iterations the 4 s swing-up often settles at a partial swing (trial costs ~27-35); with 100
+  # it swings up within a few trials (docs/design.md, "Scenarios"). RBF-10 with 600 iterations
+  # is the cartpole_rbf scenario. `ros2-pilco experiment controller-choice` reruns section 4-3.
   type: gp
   num_basis: 100
   u_max: 10.0                 # |u| <= 10 N via the saturation (section 3-3-2)

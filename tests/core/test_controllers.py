@@ -221,7 +221,7 @@ def test_runtime_modules_do_not_import_jax():
 def test_a_gp_controller_re_expressed_for_a_new_sigma_pi_keeps_its_actions_and_moments():
     """A-PILCO relearning starts from the old controller with σ_ε,π = σ̂: the same β_pi
     (Eq. 3-49), hence the same actions and moments, under the new σ_ε,π. Replacing σ_ε,π
-    alone (what the learner did before session 6) gives a different controller."""
+    alone gives a different controller."""
     rng = np.random.default_rng(11)
     gp = C.init_gp_controller(20, np.zeros(D), np.eye(D), F, rng, ell=np.array([1.0, 0.8, 0.7]), noise_std=0.01)
     gp = gp._replace(targets=rng.normal(size=gp.targets.shape))  # a trained-looking controller

@@ -184,8 +184,8 @@ def _stalled_search(session, caplog):
 
 
 def test_learning_counts_as_stalled_only_after_stall_trials_without_progress_or_success():
-    """learning.stall_trials (3) / stall_tolerance (0.05), on the flagship CI run's trial costs
-    that stayed at 25.6-26.4 from policy trial 7 on."""
+    """learning.stall_trials (3) / stall_tolerance (0.05), on an online session's trial costs
+    that stay at 25.6-26.4 from policy trial 7 on."""
     from ros2_pilco.core.config.scenario import load_scenario
 
     scn = load_scenario("cartpole")

@@ -55,8 +55,8 @@ def test_propagate_numpy_and_jax_agree_and_are_valid_gaussians():
 def test_state_action_joint_matches_monte_carlo_under_measurement_noise():
     """p(z_t, u_t) (Eq. (3-31)) against 2e5 samples of x ~ N(m, s), u = S(pi(x + eps)): the
     action's covariance with the *true* state is what the controller's noisy view leaves of
-    it.  The noisy covariance in its place (the form before session 11) was ~2x too large
-    here, as the noise variance is comparable to the state's."""
+    it.  The noisy covariance in its place would be ~2x too large here, as the noise
+    variance is comparable to the state's."""
     rng = np.random.default_rng(3)
     scn, session, _ = _cartpole_model(rng)
     p = session.policy.params

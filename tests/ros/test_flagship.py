@@ -4,11 +4,11 @@
 data directory, with A-PILCO available (retrain with a variance trial, switched on by the
 test). The tests judge everything themselves from /pilco/ground_truth:
 
-1. PILCO (issue 4): some learning trial ends with the pole within 0.2 rad of upright and
+1. PILCO: some learning trial ends with the pole within 0.2 rad of upright and
    the cart within 0.2 m of the centre over its last second, within ``MAX_TRIALS`` = 15
-   learning trials (9 online runs needed 2-8).
-2. A-PILCO (issue 5), in the same run: the plant's σ steps 0.01 -> 0.04. With the
-   monitor's retrain off, the test measures the old policy under the new noise (plant
+   learning trials (online runs need 2-8).
+2. A-PILCO, in the same run: the plant's σ steps 0.01 -> 0.04. With the
+   monitor's relearning off, the test measures the old policy under the new noise (plant
    resets, H steps each); then it switches retrain on: the χ² rule is out of bounds, the
    monitor calls the learner, which runs the variance trial (σ̂ ≈ 0.04), relearns with
    σ_ε,π = σ̂ from the old policy (``WARM_START_TRIALS`` warm-start trials, then policy trials until a new
@@ -16,7 +16,7 @@ test). The tests judge everything themselves from /pilco/ground_truth:
    and in two confirmation trials, at most ``RELEARN_TRIALS`` policy trials, each policy search
    within ``POLICY_SEARCH_SECONDS``, the first one also from two fresh controllers (the scenario's
    ``apilco.relearn_fresh_starts``); ``FIRST_SESSION_SEARCH_SECONDS`` in the first session), publishes new
-   policies and operates again with the one chosen by ``core.pilco.handover_index`` (the old
+   policies and operates again with the one chosen by ``core.learning.rules.handover_index`` (the old
    one if no new policy beat it). The same evaluation with that policy should give a lower
    mean cost than the old one; when it does not, or the old policy was kept, the test reports
    an expected failure (xfail) with both means, since the pipeline itself worked.
@@ -51,21 +51,21 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability
 TIMEOUT = float(os.environ.get("ROS2_PILCO_FLAGSHIP_TIMEOUT", 2700))
 # Episodes per policy in the σ = 0.04 comparison: single 4 s trials there cost 8-38 for the
 # same policy (offline, 20-trial means of old vs relearned: 21.9 vs 13-21), so a few are not
-# enough; 20 gave standard errors of 1.3-3.1 per mean (per-episode SD 5.9-13.9, session 5).
+# enough; 20 give standard errors of 1.3-3.1 per mean (per-episode SD 5.9-13.9).
 EVAL_EPISODES = 20
 NEW_SIGMA = 0.04
-# The old policy's warm-start trials are what a relearned one must beat: two of them came out
-# 4-7 below the old policy's 20-episode mean in two of four session-5 runs (14.6 and 14.7 vs
-# 21.1), so no new policy could count as better. Four halve that variance (and add data).
+# The old policy's warm-start trials are what a relearned one must beat: two of them can come
+# out 4-7 below the old policy's 20-episode mean (14.6 and 14.7 vs 21.1), so that no new policy
+# counts as better. Four halve that variance (and add data).
 WARM_START_TRIALS = 4
-MAX_TRIALS = 15  # policy trials per session (the issue's bound); online runs needed 2-8, offline 3-4
+MAX_TRIALS = 15  # policy trials per session; online runs need 2-8, offline 3-4
 RELEARN_TRIALS = 4  # at most this many policy trials in the relearning session, after the warm-start trials
 # (each promising one also gets up to two confirmation trials: a few seconds, no learning)
 # Wall-time budget of each policy search (learner's policy_search_seconds). Without one, relearning
-# searches took 139-632 s at n = 200-480 beside the other nodes and test worker (session 8, 26-37 min
-# per flagship), while the same searches alone took 85-140 s and had reached J within 1 % of their
-# 100-iteration value after 5 iterations (J 30.67 -> 11.47 -> 11.38). The first session gets twice
-# as long: at 60 s a slow learner (12 trials, session 9) had searches of 10-19 iterations from trial 6.
+# searches take 139-632 s at n = 200-480 beside the other nodes and test worker, while the same
+# searches alone take 85-140 s and reach J within 1 % of their 100-iteration value after 5
+# iterations (J 30.67 -> 11.47 -> 11.38). The first session gets twice as long: at 60 s a slow
+# learner's searches run only 10-19 iterations from trial 6.
 POLICY_SEARCH_SECONDS = 60.0
 FIRST_SESSION_SEARCH_SECONDS = 120.0
 
@@ -87,7 +87,8 @@ def episodes(truth: list[JointState], index: list[UInt64MultiArray], jm: conv.Jo
 
 
 def solved(scn, x: np.ndarray) -> bool:
-    """The issue's criterion on the first H+1 samples (the trial) of an episode."""
+    """The success criterion (pole within 0.2 rad of upright, cart within 0.2 m of the centre over
+    the last second) on the first H+1 samples (the trial) of an episode."""
     trial = x[: scn.horizon + 1]
     if trial.shape[0] < scn.horizon + 1:
         return False
@@ -154,7 +155,7 @@ def launch_and_learn(ros, tmp_path):
 @pytest.mark.slow
 @pytest.mark.timeout(2 * int(TIMEOUT) + 300)
 def test_launched_system_learns_the_swing_up_then_adapts_to_a_noise_step(ros, tmp_path):
-    """Issue 4 (learning) and issue 5 (A-PILCO) in one run, so the suite learns only once."""
+    """Learning and A-PILCO relearning in one run, so the suite learns only once."""
     t0 = time.monotonic()
     scn, jm, launch, topics, final = launch_and_learn(ros, tmp_path)
     t_learned = time.monotonic() - t0

@@ -124,9 +124,9 @@ def test_ctrl_c_while_a_node_is_still_starting_exits_cleanly(ros):
 
 
 def test_ctrl_c_inside_a_c_extensions_initialisation_still_exits_0(tmp_path):
-    """CI, stop 11: SIGINT 0.2 s into the controller's start landed while rclpy's pybind11
-    module initialised; the exception the handler raised came out as ``ImportError:
-    initialization failed`` and exit code 1. This module does what pybind11 does (any
+    """A SIGINT 0.2 s into a node's start can land while rclpy's pybind11 module initialises;
+    an exception raised by the handler then comes out as ``ImportError: initialization
+    failed`` and exit code 1. This module does what pybind11 does (any
     exception raised during its initialisation becomes an ImportError), with the interrupt
     sent from inside it, so the race happens every time."""
     import subprocess

@@ -65,9 +65,8 @@ def policy_input_variance(scn: Scenario, sigma_pi: float) -> np.ndarray | None:
     That noise also holds what input noise does to the targets, so at σ = 0.04 the cart-pole
     model's θ̇ noise implied 0.13 on the controller's input. ``sigma_pi``: σ_ε,π² on every
     state: the scenario's σ_ε,π, or after a variance trial the σ̂ A-PILCO measured (Eq. (7-5)).
-    Offline at σ = 0.04 neither choice gave better relearned policies (``docs/results.md``),
-    and after the rollout fix, on a flagship run's four relearning models, they moved the
-    predicted cost of each policy by 0.07-0.24 only.
+    Offline at σ = 0.04 neither choice gives better relearned policies; on four online
+    relearning models they move the predicted cost of each policy by 0.07-0.24 only.
     """
     if scn.learning.policy_input_noise == "model":
         return None
@@ -97,9 +96,9 @@ def initial_policy(scn: Scenario, rng: np.random.Generator, sigma_pi: float | No
 
 def with_sigma_pi(policy: Policy, sigma_pi: float) -> Policy:
     """The same controller with a new fixed σ_ε,π (GP controller, Eq. (3-49)); its actions
-    are unchanged (:func:`controllers.gp_controller_with_noise`). Replacing σ_ε,π alone
-    changed a cart-pole policy predicted at 24.2 under the relearning model to one predicted
-    at 37.4 of 40 (σ_ε,π 0.01 -> 0.041, CI run, session 6): relearning started from scratch."""
+    are unchanged (:func:`controllers.gp_controller_with_noise`). Replacing σ_ε,π alone gives
+    a different controller: a cart-pole policy predicted at 24.2 under a relearning model is
+    predicted at 37.4 of 40 with σ_ε,π 0.01 -> 0.041, so relearning would start from scratch."""
     params = policy.params
     if isinstance(params, controllers.GPControllerParams):
         params = controllers.gp_controller_with_noise(params, sigma_pi)
@@ -301,9 +300,9 @@ class PilcoSession:
         the one wall-time ``budget`` of a search (0: none).
 
         What ends a stall is a fresh controller whose search finds a lower basin on the model
-        the stalled trials built (RBF-10, seeds 1 and 4 of session 15: one restart each,
-        predicting 27.6 and 15.5 against the stall's 30-35, solved two trials later). One fresh
-        start finds one basin; screening several costs less than running each in full.
+        the stalled trials built (two stalled RBF-10 seeds: one restart each, predicting 27.6 and
+        15.5 against the stall's 30-35, solved two trials later). One fresh start finds one
+        basin; screening several costs less than running each in full.
         """
         ls = self.scenario.learning
         tried: list = []
@@ -361,9 +360,9 @@ class PilcoSession:
 
         A saturating cost (Eq. (3-68)) is flat where the predicted state stays far from the
         target: a controller whose rollout never leaves that region gets no gradient and the
-        search stops where it started (RBF-10 seed 5: J = 39.34-39.48 of 40 in all 15
-        iterations). And a search continued from a controller stuck in a local optimum
-        (``stalled``) stays there (flagship CI run: trial costs 25.6-26.4 in 10 trials).
+        search stops where it started (J = 39.34-39.48 of 40 in all of a search's iterations).
+        And a search continued from a controller stuck in a local optimum (``stalled``) stays
+        there (an online session at trial costs 25.6-26.4 for 10 trials).
         """
         ls, horizon = self.scenario.learning, self.spec.horizon
         if predicted > ls.restart_above * horizon:

@@ -121,8 +121,7 @@ def nearest_psd_shift(s: Array) -> Array:
 
     The chained Gaussian approximations (sin/cos features, Eq. (A-13); moment
     matching, Eq. (3-14)) can leave the predicted covariance slightly indefinite
-    (seen, before session 11 with the noisy state covariance in Eq. (3-65): λ_min ≈
-    -5e-6 at a variance scale of 0.6). Left alone, the
+    (λ_min ≈ -5e-6 at a variance scale of 0.6 has been seen). Left alone, the
     expected cost of an indefinite covariance can leave [0, 1] and the optimiser
     exploits it; the shift is the smallest isotropic correction.
     """
