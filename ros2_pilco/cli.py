@@ -203,7 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     def scenario_args(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--scenario", default="cartpole",
-                        help="scenario name (cartpole, cartpole_toolbox, cartpole_rbf, second_order, first_order, pendulum) "
+                        help="scenario name (cartpole, cartpole_toolbox, cartpole_rbf, second_order, first_order, "
+                             "pendulum) "
                              "or a YAML file (it may start from another with 'extends: <name or file>')")
         sp.add_argument("--set", action="append", metavar="KEY=VALUE",
                         help="override a scenario setting, e.g. --set learning.policy_iters=50 (repeatable)")

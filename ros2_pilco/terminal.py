@@ -52,10 +52,14 @@ class ProgressDisplay:
         if self.tty:
             self._update_bar(progress)
             return
+        # plain lines: when a policy search starts and every PLAIN_PERIOD while it runs (the
+        # trials have their own lines)
         now = time.monotonic()
-        searching = progress.phase == "optimising_policy"
-        if progress.phase != self._phase or (searching and now - self._last_plain >= PLAIN_PERIOD):
-            self._phase, self._last_plain = progress.phase, now
+        searching = progress.phase == "optimising_policy" and progress.iteration > 0
+        started = searching and self._phase != "searching"
+        self._phase = "searching" if searching else progress.phase
+        if started or (searching and now - self._last_plain >= PLAIN_PERIOD):
+            self._last_plain = now
             print(describe(progress), file=self.stream, flush=True)
 
     def _update_bar(self, progress: Any) -> None:

@@ -20,7 +20,7 @@ def test_noise_step_is_detected_estimated_and_relearned(tmp_path, capsys):
     assert 10.0 <= s["trigger_time"] <= 10.0 + 3.5
     assert s["sigma_hat"] == pytest.approx(0.04, rel=0.10)
     kinds = [t["kind"] for t in s["trials"]]
-    i = kinds.index("warm")  # relearning starts with the old controller (Section 7-3), then learns
+    i = kinds.index("warm_start")  # relearning starts with the old controller (Section 7-3), then learns
     assert kinds[i + 1:i + 3] == ["policy", "policy"]
     relearning = [t for t in s["trials"][i:] if t["kind"] != "operate"]
     assert all(t["sigma_pi"] == pytest.approx(s["sigma_hat"]) for t in relearning)
@@ -48,7 +48,8 @@ def test_keep_data_trains_the_relearning_model_on_the_earlier_trials_too(tmp_pat
     s = json.loads((out / "summary.json").read_text())
     assert s["triggered"]
     kinds = [t["kind"] for t in s["trials"]]
-    first_warm = kinds.index("warm")
-    old_n = s["trials"][first_warm - 1]["data_points"]  # all the old session recorded, operation included
-    assert old_n >= 3 * 40
+    first_warm = kinds.index("warm_start")
+    old = [t for t in s["trials"] if t.get("session") == 1]  # the first session's trials: its data
+    old_n = old[-1]["data_points"]
+    assert len(old) >= 2 and old_n == 40 * len(old)  # operation is not learning data
     assert s["trials"][first_warm]["data_points"] == (old_n if keep else 0) + 40

@@ -1,6 +1,7 @@
 """End-to-end offline learning (Algorithm 3.1) on the second-order system, and the CLI contract."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -17,7 +18,8 @@ def test_second_order_system_reaches_its_target_via_the_cli(tmp_path, capsys):
                      "--set", "learning.policy_iters=40"])
     assert code == 0
     printed = capsys.readouterr().out
-    assert printed.count("[policy]") == 3 and "[random]" in printed  # one progress line per trial
+    # one progress line per trial
+    assert len(re.findall(r"\[policy\s*\]", printed)) == 3 and re.search(r"\[random\s*\]", printed)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["solved"] and summary["first_solved_trial"] is not None
     assert {"ros2_pilco", "python", "numpy", "scipy", "jax", "cpu"} <= set(summary["versions"])

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -54,7 +55,7 @@ def test_an_interrupted_run_resumes_where_it_stopped_and_keeps_its_trials(tmp_pa
     assert cli_main(learn_args(out, "--trials", "3", "--resume")) == 0
     printed = capsys.readouterr().out
     assert "2 trials done, data 80" in printed
-    assert printed.count("[policy]") == 2  # only the two missing policy trials ran
+    assert len(re.findall(r"\[policy\s*\]", printed)) == 2  # only the two missing policy trials ran
     summary = json.loads((out / "summary.json").read_text())
     assert [r["trial"] for r in summary["trials"]] == [0, 1, 2, 3]
     assert summary["trials"][:2] == before  # the earlier records are kept as they were
@@ -70,10 +71,10 @@ def test_resume_adds_trials_to_a_finished_run_and_runs_none_when_it_is_complete(
     out = tmp_path / "run"
     assert cli_main(learn_args(out, "--trials", "1")) == 0
     assert cli_main(learn_args(out, "--trials", "1", "--resume")) == 0  # complete: nothing to run
-    assert capsys.readouterr().out.count("[policy]") == 1
+    assert len(re.findall(r"\[policy\s*\]", capsys.readouterr().out)) == 1
     assert len(json.loads((out / "summary.json").read_text())["trials"]) == 2
     assert cli_main(learn_args(out, "--trials", "2", "--resume")) == 0
-    assert capsys.readouterr().out.count("[policy]") == 1
+    assert len(re.findall(r"\[policy\s*\]", capsys.readouterr().out)) == 1
     assert [r["kind"] for r in json.loads((out / "summary.json").read_text())["trials"]] == ["random", "policy",
                                                                                               "policy"]
 

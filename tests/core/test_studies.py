@@ -188,7 +188,7 @@ def test_apilco_vs_pilco_reuses_the_noise_policy(noise_dir):
     assert p["sigma_hat"] == pytest.approx(0.1, rel=0.2)  # 10 s variance trial, Eq. (7-5)
     for r in s["fig7_7"]:
         k = r["warm_start"]
-        assert r["kinds"] == ["warm"] * k + ["random"] * (2 - k) + ["policy"]
+        assert r["kinds"] == ["warm_start"] * k + ["random"] * (2 - k) + ["policy"]
     assert len(rows) == len(s["fig7_6"]) + 1 + 3 * 3
     for name in ("apilco-vs-pilco_fig7-6.png", "apilco-vs-pilco_fig7-7.png"):
         assert (noise_dir / name).stat().st_size > 1000
