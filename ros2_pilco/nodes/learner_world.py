@@ -1,4 +1,6 @@
-"""The ROS graph as the learner's world: one trial = controller mode, plant reset, H samples.
+"""The ROS side of the learner node: the graph as its world, its hooks and its parameters.
+
+One trial = controller mode, plant reset, H samples.
 
 :class:`RosTrials` is the :class:`~ros2_pilco.core.learning.runner.TrialRunner` of the learner
 node. For a trial it publishes the policy (and waits until the controller reports it), sets
@@ -6,7 +8,9 @@ the controller's ``mode`` (SetParameters), asks the plant for a new episode (``p
 ros2_pilco_msgs/ResetEpisode) and assembles
 the trial from the ``joint_states`` stream (:class:`Collector`). A trial that cannot be
 recorded (a gap in the stream, a foreign reset, a timeout, a service error) is retried up
-to ``max_trial_retries`` times. Everything here runs in the learner's worker thread.
+to ``max_trial_retries`` times. :class:`LearnerHooks` puts a session's artefacts and events
+into the data directory and onto the topics. Everything here runs in the learner's worker
+thread.
 """
 
 from __future__ import annotations
@@ -21,9 +25,19 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from ros2_pilco_msgs.srv import ResetEpisode
 
-from ros2_pilco.core.learning.runner import Trial, TrialSpec
+from ros2_pilco.core.learning.runner import (
+    Outcome,
+    SessionHooks,
+    SessionRequest,
+    SessionStart,
+    Trial,
+    TrialSpec,
+    describe_trial,
+)
+from ros2_pilco.core.learning.session import model_arrays
 from ros2_pilco.core.policy.deployable import Policy
 from ros2_pilco.nodes import conversions as conv
+from ros2_pilco.nodes.params import ParamSpec
 
 CONTROLLER_MODE = {"random": "random", "warm_start": "policy", "policy": "policy", "confirm": "policy",
                    "variance": "zero"}
@@ -240,3 +254,104 @@ class RosTrials:
                       "the controller to report the new policy")
         except TrialFailed as e:
             self.node.get_logger().warning(f"{e}; continuing")
+
+
+def learner_parameters(scn: Any) -> list[ParamSpec]:
+    """The learner node's parameters, their defaults from the scenario ``scn``."""
+    ln = scn.learning
+    return [
+        ParamSpec("data_dir", "~/.ros/ros2_pilco/data", "directory of the journal and artefacts (read-only); "
+                  "restarting on the same directory resumes", read_only=True),
+        ParamSpec("auto_start", True, "start learning at start-up when nothing was learned yet, and resume "
+                  "an unfinished session after a restart"),
+        ParamSpec("max_trials", int(ln.max_trials), "policy trials per session (Algorithm 3.1)", 0, 10000),
+        ParamSpec("initial_trials", int(ln.initial_random_trials), "trials before the first model "
+                  "(random input, or the current policy for warm-start trials)", 1, 1000),
+        ParamSpec("confirm_trials", int(scn.apilco.confirm_trials), "relearning sessions: repetitions of a "
+                  "new policy's trial it must pass (solved, mean cost <= the old policy's) before it counts", 0, 100),
+        ParamSpec("stop_when_solved", True, "end the session at the first solved policy trial (relearning: "
+                  "the first new policy that solves the task and beats the old one, see confirm_trials)"),
+        ParamSpec("policy_search_seconds", float(ln.policy_search_seconds), "wall-time budget of each policy "
+                  "search, the best policy so far kept (0: none; the plant waits meanwhile)", 0.0, 1e6),
+        ParamSpec("sigma_pi", float(scn.controller.noise_std), "sigma_eps,pi of the first session (Eq. 3-49)",
+                  1e-9, 100.0),
+        ParamSpec("seed", int(scn.seed), "seed of the learning sessions (with the session number)", 0, 2**31 - 1,
+                  read_only=True),
+        ParamSpec("variance_trial_duration", float(scn.apilco.variance_trial_duration), "seconds of zero input "
+                  "of a variance trial (Eq. 7-5; at least apilco.window samples)", 0.0, 36000.0),
+        ParamSpec("plant_reset_service", "plant/reset", "ResetEpisode service of the plant or robot bridge"),
+        ParamSpec("reset_timeout", 0.0, "seconds to wait for a new episode (0: while the reset service is there; "
+                  "a homing routine or an operator may take minutes)", 0.0, 1e6),
+        ParamSpec("controller_node", "controller", "node whose 'mode' parameter is set for each trial"),
+        ParamSpec("service_timeout", 10.0, "seconds to wait for a service or parameter answer", 0.1, 3600.0),
+        ParamSpec("trial_timeout", 0.0, "wall seconds allowed per trial (0: 3 H dt + 30)", 0.0, 1e6),
+        ParamSpec("policy_ack_timeout", 5.0, "seconds to wait for the controller to report a new policy", 0.0, 3600.0),
+        ParamSpec("max_trial_retries", 3, "retries of a trial that could not be recorded", 0, 1000),
+        ParamSpec("journal_batch", 1, "samples per journal write+fsync (1: every sample is durable at once)", 1,
+                  10000),
+        ParamSpec("status_period", 1.0, "seconds between ~/status messages", 0.05, 3600.0),
+    ]
+
+
+class LearnerHooks(SessionHooks):
+    """A session's artefacts and events into the learner's data directory and onto its topics
+    (``node``: the learner node)."""
+
+    def __init__(self, node: Any) -> None:
+        self.node, self.store, self.log = node, node.store, node.get_logger()
+
+    def started(self, number: int, request: SessionRequest, start: SessionStart, settings: Any) -> None:
+        self.store.event({"type": "session_start", "session": number, "sigma_pi": request.sigma_pi,
+                          "warm_start_trials": request.warm_start_trials, "variance_trial": request.variance_trial,
+                          "reason": request.reason})
+
+    def phase(self, number: int, phase: str, trial: int) -> None:
+        self.node.world.trial_index = trial
+        self.node._publish_status()
+
+    def search_progress(self, number: int, progress: Any) -> None:
+        self.node.message = f"policy search iteration {progress.iteration}: J = {progress.best_cost:.4f}"
+
+    def trial(self, number: int, rec: dict[str, Any], trial: Any, pilco: Any) -> None:
+        meta = {"session": number, "trial": rec["trial"], "kind": rec["kind"], "cost": rec["total_cost"],
+                "solved": rec["solved"], "sigma_pi": rec["sigma_pi"]}
+        path = self.store.save_trial(number, rec["trial"], rec["kind"], trial.observations, trial.actions,
+                                     self.node.scn.dt, meta)
+        extra = {k: rec[k] for k in ("sigma_estimate",) if k in rec}
+        if rec["kind"] == "policy":
+            extra["fresh"] = rec.get("policy_fresh", False)  # a fresh controller's result: the stall count restarts
+        self.store.event({"type": "trial", **meta, "artifact": path, "steps": rec["steps"], **extra})
+        n = self.node
+        n.data_points, n.model_s, n.policy_s = rec["data_points"], rec["model_seconds"], rec["policy_seconds"]
+        if rec.get("sigma_estimate") is not None:
+            n.sigma_pi = float(rec["sigma_estimate"])
+        self.log.info(f"session {number} {describe_trial(rec)}")
+        n._publish_status()
+
+    def model(self, number: int, tag: str, arrays: dict, meta: dict, info: dict) -> None:
+        self.store.save_model(number, tag, arrays, meta, int(info.get("after_trials", 0)),
+                              float(info.get("seconds", 0)))
+        trial = self.node.progress.progress.trial
+        self.node.pub_model.publish(conv.model_msg(arrays, meta, session=number, trial=trial))
+
+    def policy(self, number: int, tag: str, policy: Any, info: dict) -> None:
+        self.store.save_policy(number, tag, policy, int(info.get("after_trials", 0)),
+                               predicted_cost=info.get("predicted_cost"))
+        if tag.startswith("after") and info.get("ok"):
+            self.node.message = f"predicted cost {info['predicted_cost']:.3f}"
+
+    def verdict(self, number: int, verdict: Any, trial: int) -> None:
+        if verdict.success:
+            self.node.solved = True
+            self.node._publish_status()
+
+    def ended(self, outcome: Outcome) -> None:
+        self.store.event({"type": "session_end", "session": outcome.number, "solved": outcome.solved,
+                          "reason": outcome.result})
+        self.node.sigma_pi = float(outcome.sigma_pi)
+        pilco = outcome.pilco
+        if pilco is not None and pilco.model is not None:
+            self.node.model = (pilco.model, *model_arrays(pilco.model, pilco.layout, self.node.scn.control_dim,
+                                                           outcome.tracking_sigma))
+        costs = [round(c, 2) for c in self.node.progress.progress.costs]
+        self.log.info(f"session {outcome.number} ended ({outcome.result}); costs {costs}")
