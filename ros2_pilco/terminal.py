@@ -32,11 +32,15 @@ def describe(progress: Any) -> str:
 
 class ProgressDisplay:
     """Shows :class:`~ros2_pilco.core.learning.progress.SessionProgress` updates and keeps
-    other lines (a trial's result) above the bar. ``tty`` None: whether ``stream`` is one."""
+    other lines (a trial's result) above the bar. ``tty`` None: whether ``stream`` is one.
+    Where it is not, a plain line goes out when a policy search starts and every
+    ``PLAIN_PERIOD`` while it runs, and with ``phases`` also at every change of phase (when
+    no other line tells of the trials)."""
 
-    def __init__(self, stream: IO[str] | None = None, tty: bool | None = None) -> None:
+    def __init__(self, stream: IO[str] | None = None, tty: bool | None = None, phases: bool = False) -> None:
         self.stream = stream or sys.stderr
         self.tty = self.stream.isatty() if tty is None else tty
+        self.phases = phases
         self.bar = None
         self._phase = ""
         self._last_plain = 0.0
@@ -52,13 +56,12 @@ class ProgressDisplay:
         if self.tty:
             self._update_bar(progress)
             return
-        # plain lines: when a policy search starts and every PLAIN_PERIOD while it runs (the
-        # trials have their own lines)
         now = time.monotonic()
         searching = progress.phase == "optimising_policy" and progress.iteration > 0
-        started = searching and self._phase != "searching"
-        self._phase = "searching" if searching else progress.phase
-        if started or (searching and now - self._last_plain >= PLAIN_PERIOD):
+        phase = "searching" if searching else progress.phase
+        changed = phase != self._phase and (self.phases or searching)
+        self._phase = phase
+        if changed or (searching and now - self._last_plain >= PLAIN_PERIOD):
             self._last_plain = now
             print(describe(progress), file=self.stream, flush=True)
 

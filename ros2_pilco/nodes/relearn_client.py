@@ -57,7 +57,7 @@ def main(*, sigma_pi: float = 0.0, warm_start_trials: int = 0, variance_trial: b
     action = f"{namespace.rstrip('/')}/learner/relearn"
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)  # Ctrl-C is ours: it cancels the goal
     node = Node("pilco_relearn")
-    display = ProgressDisplay()
+    display = ProgressDisplay(phases=True)
     try:
         if cancel:
             return cancel_all(node, action, timeout)
