@@ -204,9 +204,11 @@ class LearnerNode(Node):
 
     def _start_up(self) -> None:
         r = self.resume
-        state = "no session yet" if not r.session else \
-            f"session {r.session} ({'finished' if r.ended else 'unfinished'}) with {len(r.trials)} trials"
-        self.get_logger().info(f"data directory {self.store.root}: {r.samples} samples recorded, {state}")
+        if r.session:
+            self.get_logger().info(f"resumed from {self.store.root}: {r.samples} samples, session {r.session} "
+                                   f"({'finished' if r.ended else 'unfinished'}) with {len(r.trials)} trials")
+        else:
+            self.get_logger().info(f"data directory {self.store.root}: {r.samples} samples recorded, no session yet")
         if r.policies:
             self.policy = self.store.load_policy(r.policies[-1])
         if r.models:

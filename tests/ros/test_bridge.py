@@ -290,7 +290,7 @@ def test_the_bridge_is_installed_like_the_other_nodes(ros, tmp_path):
     root = Path(__file__).resolve().parents[2]
     exe = root / "resource" / "nodes" / "bridge"
     assert os.access(exe, os.X_OK) and 'start("bridge")' in exe.read_text()
-    assert 'ros2-pilco-bridge = "ros2_pilco.nodes.start:bridge"' in (root / "pyproject.toml").read_text()
+    assert "ros2-pilco-bridge = ros2_pilco.nodes.start:bridge" in (root / "setup.cfg").read_text()
     assert "bridge" in NODES and NODE_MODULES["bridge"] == "ros2_pilco.nodes.bridge"
     bad = axis_scenario(tmp_path, **{"plant.reset": {"mode": "operator"}})
     for name, args in (("script", ("ros2-pilco-bridge",)), ("ros2_run", ("python", str(exe)))):
