@@ -75,6 +75,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         return 0
     import importlib
 
+    from ros2_pilco.experiments.executor import one_thread_per_worker
+
+    one_thread_per_worker()  # before numpy loads: the same BLAS threading on every executor
     bad = [kv for kv in (args.set or []) if "=" not in kv]
     if bad:
         raise ValueError(f"--set wants KEY=VALUE, got {bad[0]!r}")
@@ -86,9 +89,25 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         if args.name != "apilco-vs-pilco":
             raise SystemExit("--relearn-sigmas applies to apilco-vs-pilco only")
         kwargs["relearn_sigmas"] = tuple(args.relearn_sigmas)
-    s = module.run(args.name, out, **kwargs) if STUDY_MODULES[args.name] == "noise_study" else module.run(out, **kwargs)
+    for opt, names in (("grid", ("noise_study",)), ("sigma_pi", ("noise_study",)),
+                       ("sigmas", ("apilco_vs_pilco",)), ("warm_starts", ("apilco_vs_pilco",))):
+        if getattr(args, opt, None) is not None:
+            if STUDY_MODULES[args.name] not in names:
+                raise SystemExit(f"--{opt.replace('_', '-')} does not apply to {args.name}")
+            kwargs[opt] = tuple(getattr(args, opt))
+    from ros2_pilco.experiments.executor import make_executor
+
+    executor = make_executor(args.executor, jobs=args.jobs, ray_address=args.ray_address,
+                             progress=lambda line: print(line, flush=True))
+    try:
+        kwargs["executor"] = executor
+        s = (module.run(args.name, out, **kwargs) if STUDY_MODULES[args.name] == "noise_study"
+             else module.run(out, **kwargs))
+    finally:
+        executor.close()
     c = s["cache"]
-    print(f"{args.name}: {c['computed']} units computed, {c['reused']} reused from the cache, "
+    print(f"{args.name}: {c['computed']} units computed, {c['reused']} reused from earlier runs, "
+          f"{c.get('by_other_drivers', 0)} by other drivers ({args.executor} executor), "
           f"{s['wall_seconds']:.0f} s -> {out / (args.name + '.json')}", flush=True)
     return 0
 
@@ -157,6 +176,16 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--set", action="append", metavar="KEY=VALUE",
                         help="override a scenario setting, e.g. --set learning.policy_iters=50 (repeatable)")
 
+    def executor_args(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--executor", choices=("local", "processes", "ray"), default="local",
+                        help="where the units run: this process, --jobs worker processes, or a Ray cluster")
+        sp.add_argument("--jobs", type=int, default=None,
+                        help="workers (processes: default the CPU count; ray: CPUs of the private cluster, or "
+                             "the most units in flight on --ray-address)")
+        sp.add_argument("--ray-address", default=None,
+                        help="host:port of a running Ray head node (`ray start --head`), or 'auto'; "
+                             "default: a private one-machine cluster on loopback")
+
     sp = sub.add_parser("learn", help="run the PILCO loop offline in simulation",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
                         description="Random trial(s), then train model / optimise policy / apply it, per trial. "
@@ -207,6 +236,16 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--relearn-sigmas", type=float, nargs="+", default=None,
                     help="apilco-vs-pilco: noise sigmas (of 0.01 ... 0.1) that get an A-PILCO relearning session, "
                          "each a full learning session (default: all ten; PILCO is evaluated at all of them)")
+    executor_args(sp)
+    sp.add_argument("--grid", type=float, nargs="+", default=None,
+                    help="noise-*: the settings to evaluate (default: the study's grid)")
+    sp.add_argument("--sigma-pi", type=float, nargs="+", default=None,
+                    help="noise-*: the sigma_eps,pi controllers to learn and evaluate (must include 0.01)")
+    sp.add_argument("--sigmas", type=float, nargs="+", default=None,
+                    help="apilco-vs-pilco: the noise sigmas where PILCO is evaluated (default 0.01 ... 0.1)")
+    sp.add_argument("--warm-starts", type=int, nargs="*", default=None,
+                    help="apilco-vs-pilco: the Fig. 7-7 curves (old-controller trials of 0, 1, 2); "
+                         "none given: no Fig. 7-7")
     sp.set_defaults(func=cmd_experiment)
 
     sp = sub.add_parser("report", help="assemble experiment results into a Markdown + HTML report",

@@ -12,8 +12,9 @@ Fig. 7-7: learning curves (total cost per trial) at σ = σ_ε,π = 0.04 with 0,
 the two initialisation trials run with the old controller (0: random input and a fresh
 policy, no prior knowledge; 1, 2: the old policy also starts the optimisation).
 
-The σ = 0.01 PILCO controller is the one of the noise studies (shared cache in
-``<out>/policies``). Every relearning session and evaluation is one cached unit.
+The σ = 0.01 PILCO controller is the one of the noise studies (shared through
+``<out>/policies``). Every relearning session and evaluation is one unit
+(:mod:`ros2_pilco.experiments.executor`), seeded from its own settings.
 """
 
 from __future__ import annotations
@@ -32,9 +33,11 @@ from ros2_pilco.core.learning.offline import SimulatedSystem, TrialLog, initial_
 from ros2_pilco.core.learning.session import PilcoSession
 from ros2_pilco.core.policy.deployable import Policy
 from ros2_pilco.core.config.scenario import Scenario
-from ros2_pilco.experiments.common import QUICK_LEARNING, Learned, Progress, ResultCache
-from ros2_pilco.experiments.common import evaluate_policy, summary_header, write_csv, write_json
-from ros2_pilco.experiments.noise_study import BASE_SIGMA, EVAL_SEED, learned_controllers, learning_scenario
+from ros2_pilco.experiments.common import QUICK_LEARNING, Learned, Progress, error_bars, evaluate_learned
+from ros2_pilco.experiments.common import evaluate_policy, learned_from_bundle, learned_of, seed_summary
+from ros2_pilco.experiments.common import summary_header, write_csv, write_json
+from ros2_pilco.experiments.executor import Task, import_legacy_cache, run_tasks
+from ros2_pilco.experiments.noise_study import BASE_SIGMA, EVAL_SEED, controller_tasks, learning_scenario
 
 NAME = "apilco-vs-pilco"
 SIGMAS = tuple(round(0.01 * k, 2) for k in range(1, 11))
@@ -110,56 +113,94 @@ def warm_start_curve(base: Learned, scn: Scenario, warm: int, seed: int, *, iter
             "kinds": [r["kind"] for r in records], "solved": [bool(r["solved"]) for r in records]}
 
 
-def _pool(units: list[dict[str, Any]]) -> dict[str, float]:
+def apilco_unit(tag: str, scn: Scenario, sigma: float, seed: int, trials: int, iterations: int, duration: float,
+                controller: dict[str, bytes], progress: Progress = print) -> dict[str, Any]:
+    """:func:`apilco_point` as a task (``controller``: the base controller's bundle)."""
+    return apilco_point(learned_from_bundle(tag, controller), scn, sigma, seed, trials=trials,
+                        iterations=iterations, duration=duration, progress=progress)
+
+
+def curve_unit(tag: str, scn: Scenario, warm: int, seed: int, iterations: int, controller: dict[str, bytes],
+               progress: Progress = print) -> dict[str, Any]:
+    """:func:`warm_start_curve` as a task."""
+    return warm_start_curve(learned_from_bundle(tag, controller), scn, warm, seed, iterations=iterations,
+                            progress=progress)
+
+
+def _pool(units: list[dict[str, Any]]) -> dict[str, Any]:
     c = np.concatenate([u["costs"] for u in units])
     return {"mean": float(c.mean()), "sem": float(c.std(ddof=1) / np.sqrt(c.size)) if c.size > 1 else 0.0,
-            "solved_fraction": float(np.mean([u["solved_fraction"] for u in units]))}
+            "solved_fraction": float(np.mean([u["solved_fraction"] for u in units])),
+            "across_seeds": seed_summary(units), "per_seed_mean": [u["mean"] for u in units]}
 
 
 def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario: str | None = None,
         overrides: dict[str, Any] | None = None, eval_trials: int | None = None,
-        relearn_sigmas: Sequence[float] | None = None, progress: Progress = print, **_: Any) -> dict[str, Any]:
+        relearn_sigmas: Sequence[float] | None = None, sigmas: Sequence[float] | None = None,
+        warm_starts: Sequence[int] | None = None, executor: Any = None, progress: Progress = print,
+        **_: Any) -> dict[str, Any]:
     """Run (or resume) Figs. 7-6 and 7-7; writes apilco-vs-pilco.{json,csv} and two PNGs.
 
-    ``relearn_sigmas``: the σ values that get an A-PILCO relearning session (each a full
-    learning session; default: all of the grid); PILCO is evaluated on the whole grid.
+    ``sigmas``: the noise grid where PILCO is evaluated (default: 0.01 ... 0.1);
+    ``relearn_sigmas``: the σ values of it that get an A-PILCO relearning session (each a full
+    learning session; default: all of the grid); ``warm_starts``: the Fig. 7-7 curves (numbers
+    of old-controller initialisation trials; default 0, 1, 2; empty: no Fig. 7-7).
     """
     start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     enable_jax_x64()  # float64 and the persistent compilation cache
     trials = int(eval_trials or (10 if quick else 100))
-    sigmas = QUICK_SIGMAS if quick else SIGMAS
-    apilco_sigmas = QUICK_APILCO_SIGMAS if quick else SIGMAS
+    grid = tuple(round(float(v), 6) for v in sigmas) if sigmas else (QUICK_SIGMAS if quick else SIGMAS)
+    apilco_sigmas = tuple(g for g in QUICK_APILCO_SIGMAS if g in grid) if quick else grid
     if relearn_sigmas:
-        on_grid = {float(v): next((g for g in sigmas if abs(g - float(v)) < 1e-9), None) for v in relearn_sigmas}
+        on_grid = {float(v): next((g for g in grid if abs(g - float(v)) < 1e-9), None) for v in relearn_sigmas}
         unknown = [v for v, g in on_grid.items() if g is None]
         if unknown:
-            raise ValueError(f"relearn sigmas {unknown} are not on the grid {list(sigmas)}")
+            raise ValueError(f"relearn sigmas {unknown} are not on the grid {list(grid)}")
         apilco_sigmas = tuple(g for g in on_grid.values() if g is not None)
+    warms = tuple(int(w) for w in (WARM_STARTS if warm_starts is None else warm_starts))
+    bad = [w for w in warms if not 0 <= w <= INIT_TRIALS]
+    if bad:
+        raise ValueError(f"warm starts must lie in 0..{INIT_TRIALS}, got {bad}")
+    seeds = tuple(seeds)
     iterations = 1 if quick else RELEARN_ITERATIONS
     scn = learning_scenario(BASE_SIGMA, quick=quick, scenario=scenario, overrides=overrides)
     duration = QUICK_VARIANCE_TRIAL if quick else scn.apilco.variance_trial_duration
-    bases = learned_controllers(out, (BASE_SIGMA,), seeds, quick=quick, scenario=scenario, overrides=overrides,
-                                progress=progress)
-    cache = ResultCache(out / f"{NAME}.cache.json")
-    fig6, rows = [], []
-    for sigma in sigmas:
-        pilco, apilco = [], []
+    import_legacy_cache(out / f"{NAME}.cache.json", out, f"{NAME}/")
+    ctrl = controller_tasks((BASE_SIGMA,), seeds, quick=quick, scenario=scenario, overrides=overrides)
+    tasks: list[Task] = list(ctrl.values())
+    relearn = (f"it{iterations}/vt{duration:g}/w{scn.apilco.warm_start_trials}/c{scn.apilco.confirm_trials}"
+               + ("/keep" if scn.apilco.keep_data else "")
+               + (f"/f{scn.apilco.relearn_fresh_starts}" if scn.apilco.relearn_fresh_starts else ""))
+    pkeys, akeys, ckeys = {}, {}, {}
+    for sigma in grid:
         for seed in seeds:
-            base = bases[(BASE_SIGMA, seed)]
-            key = f"v{PROCEDURE}/{base.tag}/sigma{sigma:g}/n{trials}/s{EVAL_SEED + seed}"
-            pilco.append(cache.get(f"pilco/{key}", lambda: evaluate_policy(base.policy, scn, sigma, trials,
-                                                                            EVAL_SEED + seed)))
-            rows.append(("fig7-6", "pilco", sigma, seed, pilco[-1]["mean"], ""))
+            tag = ctrl[(BASE_SIGMA, seed)].key
+            key = f"v{PROCEDURE}/{tag}/sigma{sigma:g}/n{trials}/s{EVAL_SEED + seed}"
+            k = pkeys[(sigma, seed)] = f"{NAME}/pilco/{key}"
+            tasks.append(Task(k, evaluate_learned, (tag, sigma, trials, EVAL_SEED + seed, scn, False),
+                              deps={"controller": tag}, label=f"PILCO {tag} at sigma {sigma:g}"))
             if sigma in apilco_sigmas:
-                relearn = (f"it{iterations}/vt{duration:g}/w{scn.apilco.warm_start_trials}/c{scn.apilco.confirm_trials}"
-                           + ("/keep" if scn.apilco.keep_data else "")
-                           + (f"/f{scn.apilco.relearn_fresh_starts}" if scn.apilco.relearn_fresh_starts else ""))
-                apilco.append(cache.get(f"apilco/{key}/{relearn}", lambda: apilco_point(
-                    base, scn, sigma, seed, trials=trials, iterations=iterations, duration=duration,
-                    progress=progress)))
-                rows.append(("fig7-6", "apilco", sigma, seed, apilco[-1]["mean"],
-                             f"sigma_hat={apilco[-1]['sigma_hat']:.5f}"))
+                k = akeys[(sigma, seed)] = f"{NAME}/apilco/{key}/{relearn}"
+                tasks.append(Task(k, apilco_unit, (tag, scn, sigma, seed, trials, iterations, duration),
+                                  deps={"controller": tag}, progress=True,
+                                  label=f"A-PILCO relearning {tag} at sigma {sigma:g}"))
+    for warm in warms:
+        for seed in seeds:
+            tag = ctrl[(BASE_SIGMA, seed)].key
+            k = ckeys[(warm, seed)] = f"{NAME}/v{PROCEDURE}/curve/{tag}/warm{warm}/it{iterations}" + (
+                f"/f{scn.apilco.relearn_fresh_starts}" if warm and scn.apilco.relearn_fresh_starts else "")
+            tasks.append(Task(k, curve_unit, (tag, scn, warm, seed, iterations), deps={"controller": tag},
+                              progress=True, label=f"Fig. 7-7 curve {tag}, {warm} warm start(s)"))
+    res = run_tasks(tasks, out, executor, progress=progress)
+    bases = {k: learned_of(res, t) for k, t in ctrl.items()}
+    fig6, rows = [], []
+    for sigma in grid:
+        pilco = [res[pkeys[(sigma, seed)]] for seed in seeds]
+        apilco = [res[akeys[(sigma, seed)]] for seed in seeds if (sigma, seed) in akeys]
+        rows += [("fig7-6", "pilco", sigma, seed, u["mean"], "") for seed, u in zip(seeds, pilco)]
+        rows += [("fig7-6", "apilco", sigma, seed, u["mean"], f"sigma_hat={u['sigma_hat']:.5f}")
+                 for seed, u in zip(seeds, apilco)]
         p = _pool(pilco)
         point: dict[str, Any] = {"sigma": sigma, "pilco": p, "apilco": None}
         line = f"[{NAME}] sigma {sigma:g}: PILCO {p['mean']:.3f} ± {p['sem']:.3f}"
@@ -167,34 +208,35 @@ def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario
             a = _pool(apilco)
             point.update(apilco=a, sigma_hat=float(np.mean([u["sigma_hat"] for u in apilco])),
                          sigma_hat_per_seed=[u["sigma_hat"] for u in apilco],
-                         relearn_costs={str(u["seed"]): u["learning_costs"] for u in apilco})
+                         relearn_costs={str(u["seed"]): u["learning_costs"] for u in apilco},
+                         apilco_minus_pilco_across_seeds=seed_summary(
+                             [{"mean": ua["mean"] - up["mean"], "solved_fraction": ua["solved_fraction"]
+                               - up["solved_fraction"]} for ua, up in zip(apilco, pilco)]))
             line += f", A-PILCO {a['mean']:.3f} ± {a['sem']:.3f} (sigma_hat {point['sigma_hat']:.4f})"
         fig6.append(point)
         progress(line)
     fig7 = []
-    for warm in WARM_STARTS:
-        curves = []
-        for seed in seeds:
-            base = bases[(BASE_SIGMA, seed)]
-            key = f"v{PROCEDURE}/curve/{base.tag}/warm{warm}/it{iterations}" + (
-                f"/f{scn.apilco.relearn_fresh_starts}" if warm and scn.apilco.relearn_fresh_starts else "")
-            curves.append(cache.get(key, lambda: warm_start_curve(base, scn, warm, seed, iterations=iterations,
-                                                                  progress=progress)))
-            rows += [("fig7-7", f"warm{warm}", i, seed, c, k) for i, (c, k) in
-                     enumerate(zip(curves[-1]["costs"], curves[-1]["kinds"]))]
+    for warm in warms:
+        curves = [res[ckeys[(warm, seed)]] for seed in seeds]
+        rows += [("fig7-7", f"warm{warm}", i, c["seed"], v, k) for c in curves for i, (v, k) in
+                 enumerate(zip(c["costs"], c["kinds"]))]
         mean_curve = np.mean([c["costs"] for c in curves], axis=0)
+        best = [min(v for v, k in zip(c["costs"], c["kinds"]) if k == "policy") for c in curves]
         fig7.append({"warm_start": warm, "kinds": curves[0]["kinds"], "mean_curve": mean_curve.tolist(),
                      "costs_per_seed": {str(c["seed"]): c["costs"] for c in curves},
                      "best_policy_cost": float(min(v for v, k in zip(mean_curve, curves[0]["kinds"])
-                                                   if k == "policy"))})
+                                                   if k == "policy")),
+                     "best_policy_cost_per_seed": best,
+                     "best_policy_cost_across_seeds": seed_summary([{"mean": b, "solved_fraction": 0.0}
+                                                                    for b in best])})
         progress(f"[{NAME}] fig 7-7, {warm} warm-start trial(s): total cost per trial "
                  + " ".join(f"{v:.2f}" for v in mean_curve))
     changed = [r for r in fig6 if r["sigma"] > BASE_SIGMA and r["apilco"] is not None]
-    summary = summary_header(NAME, quick, seeds, scn, cache, start, {
-        "sigmas": list(sigmas), "apilco_sigmas": list(apilco_sigmas), "base_sigma_pi": BASE_SIGMA,
+    summary = summary_header(NAME, quick, seeds, scn, res, start, {
+        "sigmas": list(grid), "apilco_sigmas": list(apilco_sigmas), "base_sigma_pi": BASE_SIGMA,
         "eval_trials": trials, "relearn_iterations": iterations,
         "variance_trial_seconds": duration, "warm_start_trials_fig7_6": scn.apilco.warm_start_trials,
-        "curve_sigma": CURVE_SIGMA, "warm_starts": list(WARM_STARTS), "init_trials_fig7_7": INIT_TRIALS,
+        "curve_sigma": CURVE_SIGMA, "warm_starts": list(warms), "init_trials_fig7_7": INIT_TRIALS,
         "learning_iterations_base": scn.learning.max_trials, "overrides": dict(overrides or {}),
         "quick_learning": QUICK_LEARNING if quick else None})
     summary.update(
@@ -218,17 +260,28 @@ def _plot(summary: dict[str, Any], out: Path) -> None:
     for key, style, label in (("pilco", "b-o", f"PILCO (σ_ε,π = {BASE_SIGMA:g})"),
                               ("apilco", "r:s", "A-PILCO (σ_ε,π = σ̂)")):
         rs = [r for r in f6 if r[key] is not None]
-        ax.errorbar([r["sigma"] for r in rs], [r[key]["mean"] for r in rs], yerr=[r[key]["sem"] for r in rs],
+        err, bars = error_bars([r[key] for r in rs])
+        ax.errorbar([r["sigma"] for r in rs], [r[key]["mean"] for r in rs], yerr=err,
                     fmt=style, ms=4, capsize=2, label=label)
+        if len(summary["seeds"]) > 1:  # each seed's mean cost: the spread between seeds
+            for r in rs:
+                ax.plot([r["sigma"]] * len(r[key]["per_seed_mean"]), r[key]["per_seed_mean"], style[0] + ".",
+                        ms=3, alpha=0.4)
     ax.set_xlabel("measurement-noise σ")
-    ax.set_ylabel(f"mean total cost ({summary['parameters']['eval_trials']} trials)")
-    ax.legend(frameon=False)
+    ax.set_ylabel(f"mean total cost ({summary['parameters']['eval_trials']} trials per seed)")
+    ax.legend(frameon=False, title=bars, title_fontsize=7)
     ax.set_title(f"PILCO vs A-PILCO, {summary['scenario']} (cf. Fig. 7-6)")
     save(fig, out / f"{NAME}_fig7-6.png")
+    if not summary["fig7_7"]:
+        return
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
     for r, style in zip(summary["fig7_7"], ("b-o", "r:s", "g--^")):
         ax.plot(range(len(r["mean_curve"])), r["mean_curve"], style, ms=4,
-                label=f"{r['warm_start']} trial(s) with the old controller")
+                label=f"{r['warm_start']} trial(s) with the old controller"
+                      + (f" (mean of {len(r['costs_per_seed'])} seeds)" if len(r["costs_per_seed"]) > 1 else ""))
+        if len(r["costs_per_seed"]) > 1:
+            for c in r["costs_per_seed"].values():
+                ax.plot(range(len(c)), c, style[0] + style[1:-1], lw=0.5, alpha=0.35)
     ax.axvline(INIT_TRIALS - 0.5, color="0.6", lw=0.8)
     ax.set_xlabel("trial (left of the grey line: initialisation)")
     ax.set_ylabel("total cost")

@@ -1,11 +1,13 @@
-"""Shared machinery of the thesis studies: result cache, cached learning, evaluation, output.
+"""Shared machinery of the thesis studies: learned controllers, evaluation, output.
 
-* :class:`ResultCache` keeps every finished unit of work (one evaluation sweep point,
-  one learning run) in ``<out>/<name>.cache.json``; a rerun reuses them, so an
-  interrupted study resumes, and counts what it computed and what it reused.
-* :func:`cached_learning` runs Algorithm 3.1 once per (scenario, seed) and stores the
-  policy and GP model as versioned artefacts (``<out>/policies/<tag>/``) that every
-  study writing to the same ``--out`` reuses.
+* Every study is a list of :class:`~ros2_pilco.experiments.executor.Task` s (one learned
+  controller, one evaluation setting, one relearning session) that
+  :func:`~ros2_pilco.experiments.executor.run_tasks` runs on the chosen executor and keeps
+  one file per finished unit in ``--out``, so an interrupted study resumes and several
+  workers (or drivers) share one ``--out``.
+* :func:`controller_task` runs Algorithm 3.1 once per (learning settings, seed); its result
+  is the controller's file bundle (policy, GP model, dataset, ``learn.json``), kept in
+  ``<out>/policies/<tag>/`` and shared by every study writing to the same ``--out``.
 * :func:`evaluate_policy` runs N trials at one measurement-noise setting and returns
   the total true-state costs and per-state RMS errors over time.
 
@@ -17,10 +19,11 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import json
 import logging
 import math
-import os
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,11 +37,12 @@ from ros2_pilco.core.gp.model import GPHyper, GPPosterior
 from ros2_pilco.core.sim.noise import NoiseSchedule
 from ros2_pilco.core.learning import offline
 from ros2_pilco.core.learning.offline import SimulatedSystem, save_policy_and_model, versions
-from ros2_pilco.core.storage.persistence import load_artifact, load_dataset, save_dataset
+from ros2_pilco.core.storage.persistence import atomic_write_bytes, load_artifact, load_dataset, save_dataset
 from ros2_pilco.core.learning.session import PilcoSession, cost_spec, policy_input_variance, rollout_spec
 from ros2_pilco.core.policy.deployable import Policy
 from ros2_pilco.core.config.scenario import Scenario
 from ros2_pilco.core.prediction.trig import wrap_to_pi
+from ros2_pilco.experiments.executor import Results, Task, ci95, executor_note
 
 log = logging.getLogger(__name__)
 
@@ -65,53 +69,23 @@ def jsonable(obj: Any) -> Any:
 
 
 def write_json(path: Path, obj: Any) -> None:
-    """Atomic JSON write (temporary file + rename), so a crash never leaves half a file."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(jsonable(obj), indent=1, allow_nan=False))
-    os.replace(tmp, path)
+    """Atomic JSON write (temporary file, fsync, rename), so a crash never leaves half a file."""
+    atomic_write_bytes(path, json.dumps(jsonable(obj), indent=1, allow_nan=False).encode())
 
 
 def write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> None:
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(header)
-        for r in rows:
-            w.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in r])
+    """Atomic CSV write (as :func:`write_json`)."""
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf)
+    w.writerow(header)
+    for r in rows:
+        w.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in r])
+    atomic_write_bytes(path, buf.getvalue().encode())
 
 
 def digest(obj: Any) -> str:
     """Short stable hash of JSON data (cache keys that change when the settings change)."""
     return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:10]
-
-
-class ResultCache:
-    """JSON cache of finished units in ``<out>/<name>.cache.json``; counts computed / reused."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        raw = json.loads(path.read_text()) if path.exists() else {}
-        self.units: dict[str, Any] = raw.get("units", {})
-        self.invocations = int(raw.get("invocations", 0)) + 1
-        self.computed = 0
-        self.reused = 0
-        self._save()
-
-    def get(self, key: str, compute: Callable[[], Any]) -> Any:
-        """The cached value of ``key``, or ``compute()`` (then stored at once)."""
-        if key in self.units:
-            self.reused += 1
-            return self.units[key]
-        value = jsonable(compute())
-        self.units[key] = value
-        self.computed += 1
-        self._save()
-        return value
-
-    def stats(self) -> dict[str, int]:
-        return {"invocation": self.invocations, "computed": self.computed, "reused": self.reused}
-
-    def _save(self) -> None:
-        write_json(self.path, {"format": 1, "invocations": self.invocations, "units": self.units})
 
 
 # ------------------------------------------------------------------ learning
@@ -158,7 +132,7 @@ class Learned:
     hyper: GPHyper
     records: list[dict[str, Any]]
     predicted: np.ndarray  # [H+1, D] predicted mean trajectory of the learned policy
-    fresh: bool  # learned in this invocation (False: loaded from the cache)
+    fresh: bool  # learned in this invocation (False: read from an earlier run's files)
     dataset: Dataset | None = None  # the session's data (None: cached before datasets were kept)
 
     def session(self, scn: Scenario, rng: np.random.Generator) -> PilcoSession:
@@ -174,34 +148,60 @@ def learning_settings(scn: Scenario) -> dict[str, Any]:
     return {k: v for k, v in scn.to_dict().items() if k not in ("apilco", "description")}
 
 
-def cached_learning(root: Path, label: str, scn: Scenario, seed: int, progress: Progress) -> Learned:
-    """Learn once per (learning settings, seed); later calls load ``root/<tag>/``."""
-    tag = f"{label}-seed{seed}-{digest([learning_settings(scn), seed])}"
-    d = root / tag
-    done = d / "learn.json"
-    if done.exists():
-        info = json.loads(done.read_text())
-        pa, pm = load_artifact(d / "policy.npz", "policy")
-        model = offline.load_model(d / "model.npz")
-        hyper = GPHyper(*(np.asarray(info["hyper"][k]) for k in GPHyper._fields))
-        progress(f"[{tag}] reusing the cached policy and model")
-        data = load_dataset(d / "dataset.npz")[0] if (d / "dataset.npz").exists() else None
-        return Learned(tag, Policy.from_arrays(pa, pm), model, hyper, info["records"],
-                       np.asarray(info["predicted_mean"]), fresh=False, dataset=data)
+def controller_tag(label: str, scn: Scenario, seed: int) -> str:
+    """Name (and key) of the controller learned with these learning settings and seed."""
+    return f"{label}-seed{seed}-{digest([learning_settings(scn), seed])}"
+
+
+def learn_controller(tag: str, scn: Scenario, seed: int, progress: Progress = print) -> dict[str, bytes]:
+    """Learn (Algorithm 3.1, seeded as ``ros2-pilco learn``) and return the controller's file
+    bundle: ``policy.npz``, ``model.npz``, ``dataset.npz`` and ``learn.json`` as bytes."""
     progress(f"[{tag}] learning: {scn.name}, {scn.controller.type} controller, sigma_pi "
              f"{scn.controller.noise_std}, noise std {scn.noise.std}, {scn.learning.max_trials} iterations")
     start = time.perf_counter()
     session, records, _ = learn(scn, seed, lambda s: progress(f"[{tag}] {s}"))
     assert session.model is not None and session.hyper is not None
-    d.mkdir(parents=True, exist_ok=True)
-    save_policy_and_model(session, d, len(records) - 1)
-    save_dataset(d / "dataset.npz", session.dataset, {"tag": tag})
     pred = predicted_means(session.policy, session.model, scn)
-    write_json(done, {"tag": tag, "seed": seed, "scenario": scn.to_dict(), "records": records,
-                      "hyper": {k: np.asarray(v).tolist() for k, v in session.hyper._asdict().items()},
-                      "predicted_mean": pred.tolist(), "wall_seconds": time.perf_counter() - start})
-    return Learned(tag, session.policy, session.model, session.hyper, records, pred, fresh=True,
-                   dataset=session.dataset)
+    with tempfile.TemporaryDirectory(prefix="ros2_pilco_learned_") as tmp:
+        d = Path(tmp)
+        save_policy_and_model(session, d, len(records) - 1)
+        save_dataset(d / "dataset.npz", session.dataset, {"tag": tag})
+        write_json(d / "learn.json", {
+            "tag": tag, "seed": seed, "scenario": scn.to_dict(), "records": records,
+            "hyper": {k: np.asarray(v).tolist() for k, v in session.hyper._asdict().items()},
+            "predicted_mean": pred.tolist(), "wall_seconds": time.perf_counter() - start})
+        return {p.name: p.read_bytes() for p in sorted(d.iterdir()) if p.is_file()}
+
+
+def learned_from_bundle(tag: str, bundle: dict[str, bytes], fresh: bool = False) -> Learned:
+    """The :class:`Learned` of a controller's file bundle (just learned or read back from
+    ``policies/<tag>/``: the same bytes, so the same controller)."""
+    info = json.loads(bundle["learn.json"])
+    pa, pm = load_artifact(io.BytesIO(bundle["policy.npz"]), "policy")
+    model = offline.load_model(io.BytesIO(bundle["model.npz"]))  # type: ignore[arg-type]
+    hyper = GPHyper(*(np.asarray(info["hyper"][k]) for k in GPHyper._fields))
+    data = load_dataset(io.BytesIO(bundle["dataset.npz"]))[0] if "dataset.npz" in bundle else None
+    return Learned(tag, Policy.from_arrays(pa, pm), model, hyper, info["records"],
+                   np.asarray(info["predicted_mean"]), fresh=fresh, dataset=data)
+
+
+def controller_task(label: str, scn: Scenario, seed: int) -> Task:
+    """The task that learns the controller of (learning settings, seed); its key is the tag."""
+    tag = controller_tag(label, scn, seed)
+    return Task(tag, learn_controller, (tag, scn, seed), kind="controller", label=f"learn {tag}", progress=True)
+
+
+def learned_of(results: Results, task: Task) -> Learned:
+    """The learned controller of a finished :func:`controller_task`."""
+    return learned_from_bundle(task.key, results[task.key], fresh=results.how.get(task.key) == "computed")
+
+
+def evaluate_learned(tag: str, sigma: float, trials: int, seed: int, scn: Scenario, with_reference: bool,
+                     controller: dict[str, bytes]) -> dict[str, Any]:
+    """:func:`evaluate_policy` of a learned controller (a task: ``controller`` is its bundle);
+    ``with_reference``: RMS against the controller's predicted mean trajectory too."""
+    lp = learned_from_bundle(tag, controller)
+    return evaluate_policy(lp.policy, scn, sigma, trials, seed, lp.predicted if with_reference else None)
 
 
 # ------------------------------------------------------------------ evaluation
@@ -260,11 +260,29 @@ def trend(x: Sequence[float], means: Sequence[float], sems: Sequence[float]) -> 
             "spread": float(ya.max() - ya.min())}
 
 
-def summary_header(name: str, quick: bool, seeds: Sequence[int], scn: Scenario, cache: ResultCache,
+def seed_summary(units: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Across seeds: mean and 95 % t-interval half-width of the per-seed mean costs (one
+    controller per seed, so this is the spread between learned controllers, not between the
+    trials of one), and the same of the solved fraction."""
+    c = ci95([u["mean"] for u in units])
+    f = ci95([u["solved_fraction"] for u in units])
+    return {"mean": c["mean"], "ci95": c["ci95"], "n": c["n"], "solved_fraction": f["mean"],
+            "solved_fraction_ci95": f["ci95"]}
+
+
+def error_bars(points: Sequence[dict[str, Any]]) -> tuple[list[float], str]:
+    """Half-widths for a figure: the across-seed 95 % interval when there are several seeds,
+    else the standard error over the trials of the one controller; and a label saying which."""
+    if points and all((p.get("across_seeds") or {}).get("ci95") is not None for p in points):
+        return [p["across_seeds"]["ci95"] for p in points], f"95 % interval over {points[0]['across_seeds']['n']} seeds"
+    return [p.get("sem", 0.0) for p in points], "± standard error over trials"
+
+
+def summary_header(name: str, quick: bool, seeds: Sequence[int], scn: Scenario, results: Results,
                    start: float, parameters: dict[str, Any]) -> dict[str, Any]:
     """The common part of every ``<name>.json``."""
     return {"experiment": name, "quick": quick, "seeds": list(seeds), "scenario": scn.name,
-            "parameters": parameters, "cache": cache.stats(), "wall_seconds": time.perf_counter() - start,
+            "parameters": parameters, "cache": executor_note(results), "wall_seconds": time.perf_counter() - start,
             "versions": versions(), "settings": scn.to_dict()}
 
 

@@ -4,7 +4,9 @@ For each case (system, number of basis functions, trial length, random initial t
 and each controller type, Algorithm 3.1 is run per seed; the study reports the total
 cost of every trial (Fig. 4-2 top), and the state trajectory and control input of the
 best policy trial (lowest total cost, Figs. 4-2..4-4 middle and bottom). Each learning
-run is one cached unit, so an interrupted study resumes at the next run.
+run is one unit (:mod:`ros2_pilco.experiments.executor`), so an interrupted study resumes at
+the next run and several workers learn at once; with several seeds the best costs also get
+the mean and 95 % interval across seeds.
 """
 
 from __future__ import annotations
@@ -19,8 +21,9 @@ import numpy as np
 from ros2_pilco.core.backend import enable_jax_x64
 from ros2_pilco.core.sim.plants import make_plant
 from ros2_pilco.core.config.scenario import load_scenario
-from ros2_pilco.experiments.common import QUICK_LEARNING, Progress, ResultCache, digest
-from ros2_pilco.experiments.common import learn, scenario_with, summary_header, write_csv, write_json
+from ros2_pilco.experiments.common import QUICK_LEARNING, Progress, digest, learn, scenario_with, seed_summary
+from ros2_pilco.experiments.common import summary_header, write_csv, write_json
+from ros2_pilco.experiments.executor import Task, import_legacy_cache, run_tasks
 from ros2_pilco.experiments.cost_bound import open_loop_optimum
 
 NAME = "controller-choice"
@@ -98,49 +101,63 @@ def _bounds(cases: Sequence[Case], quick: bool, overrides: dict[str, Any]) -> di
 
 
 def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario: str | None = None,
-        overrides: dict[str, Any] | None = None, progress: Progress = print, **_: Any) -> dict[str, Any]:
+        overrides: dict[str, Any] | None = None, executor: Any = None, progress: Progress = print,
+        **_: Any) -> dict[str, Any]:
     """Run (or resume) the study; writes controller-choice.{json,csv} and one PNG per case."""
     start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     enable_jax_x64()  # float64 and the persistent compilation cache
     overrides = dict(overrides or {})
     cases = select_cases(quick, scenario)
-    cache = ResultCache(out / f"{NAME}.cache.json")
-    runs = []
+    seeds = tuple(seeds)
+    import_legacy_cache(out / f"{NAME}.cache.json", out, f"{NAME}/")
+    keys, tasks = {}, []
     for case in cases:
         for controller in CONTROLLERS:
             for seed in seeds:
-                key = f"{case.name}/{controller}/{seed}/{digest([quick, overrides])}"
-                runs.append(cache.get(key, lambda: _run_one(case, controller, seed, quick, overrides, progress)))
+                key = keys[(case.name, controller, seed)] = (f"{NAME}/{case.name}/{controller}/{seed}/"
+                                                             f"{digest([quick, overrides])}")
+                tasks.append(Task(key, _run_one, (case, controller, seed, quick, overrides), progress=True,
+                                  label=f"{case.name} {controller} seed {seed}"))
+    # the open-loop optima take ~8 s: one unit, so a resumed or re-summarised study skips them
+    bounds_key = f"{NAME}/open-loop-optimum/{digest([[c.name for c in cases], quick, overrides])}"
+    tasks.append(Task(bounds_key, _bounds, (cases, quick, overrides), label="open-loop optima"))
+    res = run_tasks(tasks, out, executor, progress=progress)
+    runs = [res[keys[(c.name, k, seed)]] for c in cases for k in CONTROLLERS for seed in seeds]
     best = {c.name: {k: float(np.mean([r["best_cost"] for r in runs if r["case"] == c.name and r["controller"] == k]))
                      for k in CONTROLLERS} for c in cases}
+    across = {c.name: {k: {**seed_summary([{"mean": r["best_cost"], "solved_fraction": float(any(
+        s for s, kind in zip(r["solved"], r["kinds"]) if kind == "policy"))} for r in runs
+        if r["case"] == c.name and r["controller"] == k]),
+        "per_seed": [r["best_cost"] for r in runs if r["case"] == c.name and r["controller"] == k]}
+        for k in CONTROLLERS} for c in cases}
     for c in cases:
         progress(f"{c.name}: best total cost (mean over seeds) RBF {best[c.name]['rbf']:.3f}, "
                  f"GP {best[c.name]['gp']:.3f}")
-    # the open-loop optima take ~8 s: one cached unit, so a resumed or re-summarised study skips them
-    bounds = cache.get(f"open-loop-optimum/{digest([[c.name for c in cases], quick, overrides])}",
-                       lambda: _bounds(cases, quick, overrides))
+    bounds = res[bounds_key]
     for name, b in bounds.items():
         progress(f"{name}: open-loop optimum from x0 = mu0: {b['cost']:.3f} (cost on positions only: "
                  f"{b['position_cost']:.3f})")
     scn0 = load_scenario(cases[0].scenario)
-    summary = summary_header(NAME, quick, seeds, scn0, cache, start, {
+    summary = summary_header(NAME, quick, seeds, scn0, res, start, {
         "cases": [asdict(c) for c in cases], "controllers": list(CONTROLLERS),
         "quick_learning": QUICK_LEARNING if quick else None, "overrides": overrides,
         "learning_trials": {c.name: next(r for r in runs if r["case"] == c.name)["kinds"].count("policy")
                             for c in cases}})
-    summary.update(best_costs=best, runs=runs, open_loop_optimum=bounds)
+    summary.update(best_costs=best, best_costs_across_seeds=across, runs=runs, open_loop_optimum=bounds)
     write_json(out / f"{NAME}.json", summary)
     write_csv(out / f"{NAME}.csv", ("case", "controller", "seed", "trial", "kind", "total_cost", "solved"),
               ((r["case"], r["controller"], r["seed"], i, k, c, int(s))
                for r in runs for i, (k, c, s) in enumerate(zip(r["kinds"], r["costs"], r["solved"]))))
     for c in cases:
-        _plot(c, [r for r in runs if r["case"] == c.name and r["seed"] == seeds[0]], out / f"{NAME}_{c.name}.png")
+        _plot(c, [r for r in runs if r["case"] == c.name and r["seed"] == seeds[0]], out / f"{NAME}_{c.name}.png",
+              [r for r in runs if r["case"] == c.name])
     return summary
 
 
-def _plot(case: Case, runs: list[dict[str, Any]], path: Path) -> None:
-    """Figs. 4-2..4-4: per controller (columns) cost per trial, best-trial states, control."""
+def _plot(case: Case, runs: list[dict[str, Any]], path: Path, all_seeds: list[dict[str, Any]] | None = None) -> None:
+    """Figs. 4-2..4-4: per controller (columns) cost per trial (bars: the first seed; lines:
+    every seed, the spread between seeds), best-trial states, control."""
     from ros2_pilco.plots import plt, save
 
     fig, axes = plt.subplots(3, len(runs), figsize=(5 * len(runs), 7.5), squeeze=False)
@@ -150,6 +167,12 @@ def _plot(case: Case, runs: list[dict[str, Any]], path: Path) -> None:
                    for k, s in zip(r["kinds"], r["solved"])]
         a_cost.bar(range(len(r["costs"])), r["costs"], color=colours)
         a_cost.bar([r["best_trial"]], [r["best_cost"]], color="none", edgecolor="k", lw=1.5)
+        others = [o for o in (all_seeds or []) if o["controller"] == r["controller"]]
+        if len(others) > 1:
+            for o in others:
+                a_cost.plot(range(len(o["costs"])), o["costs"], "k-", lw=0.6, alpha=0.4)
+            a_cost.plot([], [], "k-", lw=0.6, alpha=0.4, label=f"{len(others)} seeds")
+            a_cost.legend(frameon=False, fontsize=7)
         a_cost.set_title(f"{r['controller'].upper()} controller: best trial {r['best_trial']}, "
                          f"cost {r['best_cost']:.2f}")
         a_cost.set_xticks(range(len(r["costs"])))

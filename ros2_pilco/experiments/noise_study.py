@@ -13,8 +13,10 @@ Outputs the mean total cost per setting and controller and, for the σ_ε,π = 0
 controller, the per-state RMS error over time of the true states against the model's
 predicted mean trajectory (Figs. 6-3, 6-5, 6-7; the black "reference" is a second set of
 trials at the learning noise) and of the measured against the true states. Learned
-policies are cached under ``<out>/policies`` and shared by the four studies (and by
-``apilco-vs-pilco``) when they write to the same ``--out``.
+policies are kept under ``<out>/policies`` and shared by the four studies (and by
+``apilco-vs-pilco``) when they write to the same ``--out``; every evaluation is one unit
+(:mod:`ros2_pilco.experiments.executor`). With several seeds, every setting also gets the
+mean and 95 % interval across the seeds' mean costs.
 """
 
 from __future__ import annotations
@@ -28,9 +30,9 @@ import numpy as np
 
 from ros2_pilco.core.backend import enable_jax_x64
 from ros2_pilco.core.config.scenario import Scenario, load_scenario
-from ros2_pilco.experiments.common import QUICK_LEARNING, Learned, Progress, ResultCache, cached_learning, digest
-from ros2_pilco.experiments.common import evaluate_policy, scenario_with, summary_header
-from ros2_pilco.experiments.common import trend, write_csv, write_json
+from ros2_pilco.experiments.common import QUICK_LEARNING, Progress, controller_task, evaluate_learned, learned_of
+from ros2_pilco.experiments.common import error_bars, scenario_with, seed_summary, summary_header, trend, write_csv, write_json
+from ros2_pilco.experiments.executor import Task, import_legacy_cache, run_tasks
 
 SIGMA_PI = (0.01, 0.04, 0.06)  # σ_ε,π of the three learned controllers (Fig. 6-2b)
 QUICK_SIGMA_PI = (0.01, 0.04)
@@ -86,14 +88,15 @@ def learning_scenario(sigma_pi: float, *, quick: bool, scenario: str | None,
                          QUICK_LEARNING if quick else {}, dict(overrides or {}))
 
 
-def learned_controllers(out: Path, sigmas: Sequence[float], seeds: Sequence[int], *, quick: bool,
-                        scenario: str | None, overrides: dict[str, Any] | None,
-                        progress: Progress) -> dict[tuple[float, int], Learned]:
-    """The σ_ε,π controllers per seed, learned once and cached in ``out/policies``."""
-    return {(s, seed): cached_learning(out / "policies", f"gp-sigma{s:g}",
-                                       learning_scenario(s, quick=quick, scenario=scenario, overrides=overrides),
-                                       seed, progress)
+def controller_tasks(sigmas: Sequence[float], seeds: Sequence[int], *, quick: bool, scenario: str | None,
+                     overrides: dict[str, Any] | None) -> dict[tuple[float, int], Task]:
+    """The tasks learning the σ_ε,π controllers per seed (shared through ``out/policies``)."""
+    return {(s, seed): controller_task(f"gp-sigma{s:g}", learning_scenario(s, quick=quick, scenario=scenario,
+                                                                           overrides=overrides), seed)
             for s in sigmas for seed in seeds}
+
+
+NAMESPACE = "noise/"  # unit keys of the four noise studies (they share the reference trials)
 
 
 def _pool(units: list[dict[str, Any]], key: str = "rms_vs_prediction") -> dict[str, Any]:
@@ -107,9 +110,13 @@ def _pool(units: list[dict[str, Any]], key: str = "rms_vs_prediction") -> dict[s
 
 
 def run(name: str, out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario: str | None = None,
-        overrides: dict[str, Any] | None = None, eval_trials: int | None = None,
-        progress: Progress = print, **_: Any) -> dict[str, Any]:
-    """Run (or resume) one noise study; writes <name>.{json,csv}, <name>.png, <name>_rms.png."""
+        overrides: dict[str, Any] | None = None, eval_trials: int | None = None, grid: Sequence[float] | None = None,
+        sigma_pi: Sequence[float] | None = None, executor: Any = None, progress: Progress = print,
+        **_: Any) -> dict[str, Any]:
+    """Run (or resume) one noise study; writes <name>.{json,csv}, <name>.png, <name>_rms.png.
+
+    ``grid`` / ``sigma_pi``: a subset of the settings / controllers (default: the study's).
+    """
     if name not in STUDIES:
         raise ValueError(f"unknown noise study {name!r}; known: {', '.join(STUDIES)}")
     study = STUDIES[name]
@@ -117,45 +124,57 @@ def run(name: str, out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,
     out.mkdir(parents=True, exist_ok=True)
     enable_jax_x64()  # float64 and the persistent compilation cache
     trials = int(eval_trials or (10 if quick else 100))
-    grid = study.quick_grid if quick else study.grid
+    grid = tuple(float(v) for v in grid) if grid else (study.quick_grid if quick else study.grid)
     sigmas = (QUICK_SIGMA_PI if quick else SIGMA_PI) if study.all_controllers else (BASE_SIGMA,)
-    learned = learned_controllers(out, sigmas, seeds, quick=quick, scenario=scenario, overrides=overrides,
-                                  progress=progress)
-    cache = ResultCache(out / f"{name}.cache.json")
+    if sigma_pi:
+        sigmas = tuple(float(v) for v in sigma_pi)
+    if BASE_SIGMA not in sigmas:
+        raise ValueError(f"{name}: the controllers must include sigma_pi = {BASE_SIGMA:g} (the reference)")
+    seeds = tuple(seeds)
+    import_legacy_cache(out / f"{name}.cache.json", out, NAMESPACE)
+    ctrl = controller_tasks(sigmas, seeds, quick=quick, scenario=scenario, overrides=overrides)
+    tasks: list[Task] = list(ctrl.values())
+    ref_keys, keys = {}, {}
+    for s in sigmas:
+        scn = learning_scenario(s, quick=quick, scenario=scenario, overrides=overrides)
+        for seed in seeds:
+            tag = ctrl[(s, seed)].key
+            if s == BASE_SIGMA:  # the "control" experiment: fresh trials at the learning noise
+                key = ref_keys[seed] = f"{NAMESPACE}{tag}/reference/n{trials}/s{REFERENCE_SEED + seed}"
+                tasks.append(Task(key, evaluate_learned, (tag, s, trials, REFERENCE_SEED + seed, scn, True),
+                                  deps={"controller": tag}, label=f"{tag} reference trials"))
+            for v in grid:
+                layer, sigma = study.noise(v)
+                key = keys[(s, seed, v)] = (f"{NAMESPACE}{tag}/{study.kind}/{study.param or 'sigma'}={v:g}"
+                                            f"/sigma{sigma:g}/n{trials}/s{EVAL_SEED + seed}")
+                tasks.append(Task(key, evaluate_learned, (tag, sigma, trials, EVAL_SEED + seed,
+                                                          scenario_with(scn, layer), True),
+                                  deps={"controller": tag}, label=f"{tag} {study.param or 'sigma'} = {v:g}"))
+    res = run_tasks(tasks, out, executor, progress=progress)
+    learned = {k: learned_of(res, t) for k, t in ctrl.items()}
     per: dict[tuple[float, float], list[dict[str, Any]]] = {}
-    refs: list[dict[str, Any]] = []
+    refs = [res[ref_keys[seed]] for seed in seeds]
     rows = []
     for s in sigmas:
         for seed in seeds:
-            lp = learned[(s, seed)]
-            scn = learning_scenario(s, quick=quick, scenario=scenario, overrides=overrides)
-            if s == BASE_SIGMA:  # the "control" experiment: fresh trials at the learning noise
-                key = f"{lp.tag}/reference/n{trials}/s{REFERENCE_SEED + seed}"
-                refs.append(cache.get(key, lambda: evaluate_policy(lp.policy, scn, s, trials, REFERENCE_SEED + seed,
-                                                                   lp.predicted)))
             for v in grid:
-                layer, sigma = study.noise(v)
-                key = (f"{lp.tag}/{study.kind}/{study.param or 'sigma'}={v:g}/sigma{sigma:g}/n{trials}"
-                       f"/s{EVAL_SEED + seed}")
-                cached = key in cache.units
-                res = cache.get(key, lambda: evaluate_policy(lp.policy, scenario_with(scn, layer), sigma, trials,
-                                                             EVAL_SEED + seed, lp.predicted))
-                per.setdefault((s, v), []).append(res)
-                rows.append((name, s, v, seed, res["mean"], res["sem"], res["solved_fraction"], trials))
-                progress(f"[{name}] sigma_pi {s:g} seed {seed}: {study.param or 'sigma'} = {v:g}: mean cost "
-                         f"{res['mean']:.3f} ± {res['sem']:.3f}, solved {100 * res['solved_fraction']:.0f} %"
-                         + (" (cached)" if cached else ""))
+                r = res[keys[(s, seed, v)]]
+                per.setdefault((s, v), []).append(r)
+                rows.append((name, s, v, seed, r["mean"], r["sem"], r["solved_fraction"], trials))
     results = []
     for s in sigmas:
         for v in grid:
             pooled = _pool(per[(s, v)])
             pooled.update(_pool(per[(s, v)], "rms_measurement"))
-            results.append({"sigma_pi": s, "setting": v, **pooled,
-                            "per_seed": [{"seed": seed, "mean": u["mean"], "costs": u["costs"]}
-                                         for seed, u in zip(seeds, per[(s, v)])]})
+            results.append({"sigma_pi": s, "setting": v, **pooled, "across_seeds": seed_summary(per[(s, v)]),
+                            "per_seed": [{"seed": seed, "mean": u["mean"], "solved_fraction": u["solved_fraction"],
+                                          "costs": u["costs"]} for seed, u in zip(seeds, per[(s, v)])]})
+            m = results[-1]
+            progress(f"[{name}] sigma_pi {s:g}: {study.param or 'sigma'} = {v:g}: mean cost {m['mean']:.3f}"
+                     f"{_ci_text(m['across_seeds'])}, solved {100 * m['solved_fraction']:.0f} %")
     main = [r for r in results if r["sigma_pi"] == BASE_SIGMA]
     scn0 = learning_scenario(BASE_SIGMA, quick=quick, scenario=scenario, overrides=overrides)
-    summary = summary_header(name, quick, seeds, scn0, cache, start, {
+    summary = summary_header(name, quick, seeds, scn0, res, start, {
         "study": asdict(study), "grid": list(grid), "sigma_pi": list(sigmas), "eval_trials": trials,
         "learning_iterations": scn0.learning.max_trials, "eval_seed": EVAL_SEED, "reference_seed": REFERENCE_SEED,
         "overrides": dict(overrides or {}), "quick_learning": QUICK_LEARNING if quick else None})
@@ -166,7 +185,10 @@ def run(name: str, out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,
                                          for seed in seeds}} for s in sigmas],
         state_names=list(scn0.plant.state_names), dt=scn0.dt,
         predicted_mean=[learned[(BASE_SIGMA, seed)].predicted.tolist() for seed in seeds],
-        reference={"sigma_pi": BASE_SIGMA, **_pool(refs), **_pool(refs, "rms_measurement")},
+        reference={"sigma_pi": BASE_SIGMA, **_pool(refs), **_pool(refs, "rms_measurement"),
+                   "across_seeds": seed_summary(refs),
+                   "per_seed": [{"seed": seed, "mean": u["mean"], "solved_fraction": u["solved_fraction"]}
+                                for seed, u in zip(seeds, refs)]},
         results=results, trend=trend(grid, [r["mean"] for r in main], [r["sem"] for r in main]))
     write_json(out / f"{name}.json", summary)
     write_csv(out / f"{name}.csv", ("study", "sigma_pi", "setting", "seed", "mean_cost", "sem", "solved_fraction",
@@ -174,6 +196,10 @@ def run(name: str, out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,
     _plot_cost(study, summary, out / f"{name}.png")
     _plot_rms(study, summary, out / f"{name}_rms.png")
     return summary
+
+
+def _ci_text(a: dict[str, Any]) -> str:
+    return f" (seeds: {a['mean']:.3f} ± {a['ci95']:.3f}, 95 %, n = {a['n']})" if a.get("ci95") is not None else ""
 
 
 STYLES = {0.01: ("tab:blue", "-"), 0.04: ("tab:green", "-."), 0.06: ("tab:red", ":")}
@@ -205,16 +231,22 @@ def _plot_cost(study: NoiseStudy, summary: dict[str, Any], path: Path) -> None:
     a1.set_yscale("log" if study.kind == "salt_pepper" else "linear")
     a1.legend(frameon=False, fontsize=8)
     a1.set_title("(a) measurement-noise distribution")
+    bars = ""
     for s in summary["parameters"]["sigma_pi"]:
         rs = [r for r in summary["results"] if r["sigma_pi"] == s]
         colour, ls = STYLES.get(s, ("k", "--"))
-        a2.errorbar([r["setting"] for r in rs], [r["mean"] for r in rs], yerr=[r["sem"] for r in rs], color=colour,
-                    ls=ls, marker="o", ms=3, capsize=2, label=f"σ_ε,π = {s:g}")
+        xs = [r["setting"] for r in rs]
+        err, bars = error_bars(rs)
+        a2.errorbar(xs, [r["mean"] for r in rs], yerr=err, color=colour, ls=ls, marker="o", ms=3, capsize=2,
+                    label=f"σ_ε,π = {s:g}")
+        if len(summary["seeds"]) > 1:  # each seed's controller, thin: the spread between seeds
+            for i in range(len(summary["seeds"])):
+                a2.plot(xs, [r["per_seed"][i]["mean"] for r in rs], color=colour, ls=ls, lw=0.5, alpha=0.35)
     ref = summary["reference"]
     a2.axhline(ref["mean"], color="k", lw=0.8, label=f"reference N(0, {BASE_SIGMA:g}²): {ref['mean']:.2f}")
     a2.set_xlabel(study.label)
-    a2.set_ylabel(f"mean total cost ({summary['parameters']['eval_trials']} trials)")
-    a2.legend(frameon=False, fontsize=8)
+    a2.set_ylabel(f"mean total cost ({summary['parameters']['eval_trials']} trials per seed)")
+    a2.legend(frameon=False, fontsize=8, title=bars, title_fontsize=7)
     a2.set_title(f"(b) {summary['scenario']}, cf. {study.figure}")
     save(fig, path)
 

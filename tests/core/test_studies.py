@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from ros2_pilco.cli import main as cli_main
-from ros2_pilco.experiments.common import ResultCache, evaluate_policy, trend
+from ros2_pilco.experiments.common import evaluate_policy, trend
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -89,15 +89,16 @@ def test_noise_kurtosis_and_extremes(noise_dir):
     assert (noise_dir / "noise-extremes.png").stat().st_size > 1000
 
 
-def test_rerun_resumes_from_the_cache(noise_dir, capsys):
+def test_rerun_resumes_from_the_unit_files(noise_dir, capsys):
     before = json.loads((noise_dir / "noise-variance.json").read_text())
     assert cli_main(["experiment", "noise-variance", *QUICK_NOISE, "--out", str(noise_dir)]) == 0
     after = json.loads((noise_dir / "noise-variance.json").read_text())
-    assert after["cache"]["invocation"] == before["cache"]["invocation"] + 1
-    assert after["cache"]["computed"] == 0 and after["cache"]["reused"] == before["cache"]["computed"] > 0
+    total = before["cache"]["computed"] + before["cache"]["reused"]
+    assert after["cache"]["computed"] == 0 and after["cache"]["reused"] == total > 0
     assert after["policies_learned"] == 0
     assert [r["mean"] for r in after["results"]] == [r["mean"] for r in before["results"]]
-    assert "(cached)" in capsys.readouterr().out
+    assert f"0 units computed, {total} reused from earlier runs" in capsys.readouterr().out
+    assert not list(noise_dir.glob("*.cache.json"))  # one file per unit, no whole-study cache
 
 
 @pytest.mark.slow
@@ -152,22 +153,6 @@ def test_evaluate_policy_matches_adaptive_evaluate():
     assert ours["costs"] == evaluate(session.policy.action, session, scn, 0.05, 4, seed=11)
     with pytest.raises(ValueError, match="trials"):
         evaluate_policy(session.policy, scn, 0.05, 0, seed=11)
-
-
-def test_result_cache_counts_and_persists(tmp_path):
-    path = tmp_path / "x.cache.json"
-    calls = []
-    c = ResultCache(path)
-    assert c.get("a", lambda: calls.append(1) or 1.5) == 1.5
-    assert c.get("a", lambda: calls.append(1) or 9.0) == 1.5
-    c2 = ResultCache(path)
-    assert c2.get("a", lambda: calls.append(1) or 9.0) == 1.5
-    assert calls == [1] and c.stats() == {"invocation": 1, "computed": 1, "reused": 1}
-    assert c2.stats() == {"invocation": 2, "computed": 0, "reused": 1}
-    # NaN (a failed policy search's predicted cost) is stored as null, NumPy values as plain JSON
-    assert c2.get("b", lambda: {"p": float("nan"), "q": np.float64(2.0), "r": np.arange(2)}) == \
-        {"p": None, "q": 2.0, "r": [0, 1]}
-    assert json.loads(path.read_text())["units"]["b"]["p"] is None
 
 
 def test_trend_slope_and_its_standard_error():

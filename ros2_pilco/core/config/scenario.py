@@ -415,6 +415,11 @@ class Scenario:
         """Plain dict (lists, floats) that ``from_dict`` accepts; for summary.json."""
         return to_plain(self)
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickled as its plain dict (the read-only mappings inside do not pickle), so a
+        scenario travels to worker processes and cluster nodes."""
+        return (type(self).from_dict, (self.to_dict(), self.source))
+
     def with_overrides(self, overrides: Mapping[str, Any]) -> Scenario:
         """Validated copy with overrides given as dotted keys (``"learning.max_trials"``),
         nested dicts (merged) or the alias ``trials``; strings are parsed as YAML (CLI use)."""

@@ -97,6 +97,26 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically: a temporary file in the same directory, flushed
+    and fsync'd, moved into place with ``os.replace``, then the directory fsync'd. Readers see
+    the old file or the new one, never a part; concurrent writers of one path each replace it
+    whole (the last one wins)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), path.stat().st_mode & 0o777 if path.exists() else 0o644)
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+
+
 def save_artifact(path: str | Path, kind: str, arrays: Mapping[str, np.ndarray],
                   meta: Mapping[str, Any] | None = None) -> None:
     """Atomically write ``arrays`` and the JSON ``meta`` as one versioned ``.npz`` artefact."""
@@ -240,6 +260,58 @@ class DirectoryLock:
             self._fd = None
 
     def __enter__(self) -> DirectoryLock:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+    def __del__(self) -> None:
+        self.release()
+
+
+class FileClaim:
+    """Exclusive ``flock`` on one lock file, for work that one process at a time may do.
+
+    ``FileClaim.take(path)`` returns a held claim, or None at once when another process (or
+    another claim in this one) holds it; ``FileClaim.wait(path)`` blocks until it is free.
+    The kernel drops the lock when the holder ends, however it ends, so a crashed worker never
+    leaves its work claimed. Without ``fcntl`` every claim succeeds (no locking).
+    """
+
+    def __init__(self, path: Path, fd: int | None) -> None:
+        self.path, self._fd = path, fd
+
+    @classmethod
+    def _open(cls, path: str | Path) -> tuple[Path, int]:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return path, os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+
+    @classmethod
+    def take(cls, path: str | Path) -> FileClaim | None:
+        path, fd = cls._open(path)
+        if fcntl is not None:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                os.close(fd)
+                return None
+        return cls(path, fd)
+
+    @classmethod
+    def wait(cls, path: str | Path) -> FileClaim:
+        path, fd = cls._open(path)
+        if fcntl is not None:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        return cls(path, fd)
+
+    def release(self) -> None:
+        """Drop the claim (idempotent)."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> FileClaim:
         return self
 
     def __exit__(self, *exc: object) -> None:
