@@ -112,6 +112,33 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from ros2_pilco.experiments.executor import make_executor, one_thread_per_worker
+
+    one_thread_per_worker()
+    from ros2_pilco.experiments import sweep
+
+    grid = sweep.parse_grid(args.set or [])
+    fixed = dict(kv.split("=", 1) for kv in (args.fix or []) if "=" in kv)
+    if len(fixed) != len(args.fix or []):
+        raise ValueError("--fix wants KEY=VALUE")
+    out = Path(args.out)
+    n = len(sweep.points(grid)) * len(args.seeds)
+    print(f"sweep of {args.scenario}: {n} learning runs ({len(sweep.points(grid))} settings x {len(args.seeds)} "
+          f"seeds) on the {args.executor} executor, output in {out}", flush=True)
+    executor = make_executor(args.executor, jobs=args.jobs, ray_address=args.ray_address,
+                             progress=lambda line: print(line, flush=True))
+    try:
+        s = sweep.run(args.scenario, out, grid, seeds=tuple(args.seeds), trials=args.trials, fixed=fixed,
+                      executor=executor, progress=lambda line: print(line, flush=True))
+    finally:
+        executor.close()
+    c = s["cache"]
+    print(f"sweep: {c['computed']} runs computed, {c['reused']} reused, {s['wall_seconds']:.0f} s -> "
+          f"{out / 'sweep.csv'}, {out / 'sweep.png'}", flush=True)
+    return 0
+
+
 STUDY_MODULES = {"controller-choice": "controller_choice", "noise-variance": "noise_study",
                  "noise-skewness": "noise_study", "noise-kurtosis": "noise_study", "noise-extremes": "noise_study",
                  "apilco-vs-pilco": "apilco_vs_pilco"}
@@ -247,6 +274,23 @@ def build_parser() -> argparse.ArgumentParser:
                     help="apilco-vs-pilco: the Fig. 7-7 curves (old-controller trials of 0, 1, 2); "
                          "none given: no Fig. 7-7")
     sp.set_defaults(func=cmd_experiment)
+
+    sp = sub.add_parser("sweep", help="learn over a grid of scenario settings and seeds (table + plot)",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                        description="Every combination of the --set values is learned with every seed (as "
+                                    "`ros2-pilco learn`); writes sweep.csv, sweep.json and sweep.png (success rate, "
+                                    "interaction time to solve and best cost per setting, with 95 %% intervals "
+                                    "across seeds). Each run is one unit: an interrupted sweep resumes.")
+    sp.add_argument("scenario", help="scenario name or YAML file")
+    sp.add_argument("--set", action="append", metavar="KEY=V1,V2,...", required=True,
+                    help="a swept setting and its values, e.g. --set controller.num_basis=10,50,100 (repeatable: "
+                         "the grid is the product)")
+    sp.add_argument("--fix", action="append", metavar="KEY=VALUE", help="a setting held fixed (repeatable)")
+    sp.add_argument("--seeds", type=int, nargs="+", default=[0], help="seeds of every setting")
+    sp.add_argument("--trials", type=int, default=None, help="learning iterations (default: the scenario's)")
+    sp.add_argument("--out", default="runs/sweep", help="output directory")
+    executor_args(sp)
+    sp.set_defaults(func=cmd_sweep)
 
     sp = sub.add_parser("report", help="assemble experiment results into a Markdown + HTML report",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter,

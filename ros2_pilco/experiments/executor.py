@@ -111,7 +111,7 @@ class UnitStore:
     def exists(self, key: str) -> bool:
         return self.path(key).exists()
 
-    def load(self, key: str) -> Any:
+    def load_doc(self, key: str) -> dict[str, Any]:
         p = self.path(key)
         try:
             doc = json.loads(p.read_text())
@@ -119,12 +119,18 @@ class UnitStore:
             raise ValueError(f"{p}: unreadable unit file ({e}); delete it to compute the unit again") from None
         if not isinstance(doc, dict) or doc.get("format") != UNIT_FORMAT or doc.get("key") != key:
             raise ValueError(f"{p}: not the unit file of {key!r}; delete it to compute the unit again")
-        return doc["value"]
+        return doc
 
-    def save(self, key: str, value: Any) -> Any:
+    def load(self, key: str) -> Any:
+        return self.load_doc(key)["value"]
+
+    def seconds(self, key: str) -> float | None:
+        return self.load_doc(key).get("seconds")
+
+    def save(self, key: str, value: Any, seconds: float | None = None) -> Any:
         self.dir.mkdir(parents=True, exist_ok=True)
         value = json_roundtrip(value)
-        doc = {"format": UNIT_FORMAT, "version": UNIT_VERSION, "key": key, "value": value}
+        doc = {"format": UNIT_FORMAT, "version": UNIT_VERSION, "key": key, "seconds": seconds, "value": value}
         atomic_write_bytes(self.path(key), json.dumps(doc, indent=1, allow_nan=False).encode())
         return value
 
@@ -147,7 +153,13 @@ class ControllerStore:
         d = self.dir / key
         return {p.name: p.read_bytes() for p in sorted(d.iterdir()) if p.is_file() and not p.name.startswith(".")}
 
-    def save(self, key: str, bundle: Mapping[str, bytes]) -> dict[str, bytes]:
+    def seconds(self, key: str) -> float | None:
+        try:
+            return json.loads((self.dir / key / self.DONE).read_text()).get("wall_seconds")
+        except (OSError, ValueError, AttributeError):
+            return None
+
+    def save(self, key: str, bundle: Mapping[str, bytes], seconds: float | None = None) -> dict[str, bytes]:
         d = self.dir / key
         d.mkdir(parents=True, exist_ok=True)
         for name in sorted(bundle, key=lambda n: n == self.DONE):  # the completion mark last
@@ -363,11 +375,12 @@ class RunStats:
     reused: int = 0
     elsewhere: int = 0
     retried: int = 0
-    seconds: float = 0.0
+    seconds: float = 0.0  # wall time of the invocation
+    unit_seconds: float = 0.0  # the units' own run times, summed (computed here or earlier)
 
     def as_dict(self) -> dict[str, Any]:
         return {"computed": self.computed, "reused": self.reused, "by_other_drivers": self.elsewhere,
-                "retried": self.retried}
+                "retried": self.retried, "unit_seconds": round(self.unit_seconds, 1)}
 
 
 @dataclass
@@ -475,12 +488,13 @@ def run_tasks(tasks: Sequence[Task], out: Path, executor: Any = None, *, progres
                         todo.insert(0, key)
                         continue
                     raise exc
-                stored = st[t.kind].save(key, value)
+                took = time.perf_counter() - t0
+                stored = st[t.kind].save(key, value, took)
                 claim.release()
                 if t.kind == "controller" and hasattr(executor, "remember"):
                     executor.remember(stored, handle)
                 finish(key, stored, "computed")
-                durations.append(time.perf_counter() - t0)
+                durations.append(took)
                 done = len(values)
                 progress(f"[{executor.name}] {done}/{total} units done ({stats.reused} reused, "
                          f"{stats.elsewhere} by other drivers), {len(running)} running"
@@ -490,6 +504,7 @@ def run_tasks(tasks: Sequence[Task], out: Path, executor: Any = None, *, progres
             claim.release()
         raise
     stats.seconds = time.perf_counter() - start
+    stats.unit_seconds = sum(st[by_key[k].kind].seconds(k) or 0.0 for k in values)
     return Results(values, stats, executor.name, how_got)
 
 

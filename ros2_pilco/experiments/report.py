@@ -3,13 +3,15 @@
 Collects every experiment summary (``<name>.json`` with an ``experiment`` key) and
 every PNG in the given directories, tabulates our numbers beside the thesis's
 (:data:`THESIS`, the only place the thesis's reference values live) and lists the
-settings each study ran with. The report is built as a list of blocks rendered twice,
+settings each study ran with. A study run over several seeds learns one controller per
+seed; each quantity is then computed per seed and shown as the mean with a 95 %
+t-interval across the seeds (the spread between learned controllers, not between the
+trials of one), with the per-seed values beside it. The report is built as a list of blocks rendered twice,
 to Markdown and to a self-contained HTML page (figures linked by relative path).
 """
 
 from __future__ import annotations
 
-import datetime
 import html
 import json
 import os
@@ -28,12 +30,18 @@ THESIS: dict[str, dict[str, Any]] = {
         "best total cost, cart-pole, 10 basis, GP": 6.65,
         "best total cost, cart-pole, 50 basis, RBF": "no solution found",
         "best total cost, cart-pole, 50 basis, GP": "solved (local minimum: one extra swing)",
+        "cart-pole, 10 basis, RBF: seeds with a solved policy trial": "solved",
+        "cart-pole, 10 basis, GP: seeds with a solved policy trial": "solved",
+        "cart-pole, 50 basis, RBF: seeds with a solved policy trial": "not solved",
+        "cart-pole, 50 basis, GP: seeds with a solved policy trial": "solved",
         "second order: lowest total cost any input reaches from x0 = mu0 (open loop)": "not given",
         "... the same with the cost on the position only": "not given",
     },
     "noise-variance": {  # Section 6-1 / 6-1-1, Fig. 6-2b (cart-pole, 100 trials of 4 s)
         "reference trials at N(0, 0.01²), σ_ε,π = 0.01 controller": 6.92,
+        "reference trials: fraction solved": "not given",
         "σ_ε,π = 0.01 controller at σ = 0.01": 7.44,
+        "σ_ε,π = 0.01 controller at σ = 0.02": "not given (ratio below)",
         "σ_ε,π = 0.04 controller at σ = 0.01": 7.42,
         "cost(σ = 0.02) / cost(σ = 0.01), σ_ε,π = 0.01 controller": 1.21,
         "cost(σ = 0.03) / cost(σ = 0.01), σ_ε,π = 0.01 controller": 2.21,
@@ -52,6 +60,12 @@ THESIS: dict[str, dict[str, Any]] = {
         "σ_ε,π = 0.01 controller, range over a": "low for all a",
     },
     "apilco-vs-pilco": {  # Sections 7-1 and 7-3, Figs. 7-6, 7-7
+        "PILCO (σ_ε,π = 0.01) at σ = 0.04": "higher than A-PILCO",
+        "A-PILCO at σ = 0.04": "lower than PILCO",
+        "A-PILCO − PILCO at σ = 0.04": "< 0",
+        "PILCO (σ_ε,π = 0.01) at σ = 0.08": "higher than A-PILCO",
+        "A-PILCO at σ = 0.08": "lower than PILCO",
+        "A-PILCO − PILCO at σ = 0.08": "< 0",
         "fraction of σ > 0.01 where A-PILCO beats PILCO": 1.0,
         "variance-trial σ̂ at true σ = 0.02": 0.0203,
         "Fig. 7-7 best policy cost (0 / 1 / 2 warm-start trials)": "same value; fewer iterations with warm starts",
@@ -101,6 +115,26 @@ def _choice(case: str, ctrl: str) -> Callable[[dict], Any]:
     return lambda s: s.get("best_costs", {}).get(case, {}).get(ctrl)
 
 
+def _solved(case: str, ctrl: str) -> Callable[[dict], Any]:
+    """Solved in any policy trial: 1/0 per seed (the across-seed mean is the fraction of seeds)."""
+    def f(s: dict) -> float | None:
+        runs = [r for r in s.get("runs", []) if r.get("case") == case and r.get("controller") == ctrl]
+        if not runs:
+            return None
+        return float(np.mean([any(v for v, k in zip(r["solved"], r["kinds"]) if k == "policy") for r in runs]))
+    return f
+
+
+def _fig76(s: dict, sigma: float, key: str) -> float | None:
+    r = next((r for r in s.get("fig7_6", []) if np.isclose(r["sigma"], sigma)), None)
+    return r[key]["mean"] if r and r.get(key) else None
+
+
+def _fig76_gap(s: dict, sigma: float) -> float | None:
+    a, p = _fig76(s, sigma, "apilco"), _fig76(s, sigma, "pilco")
+    return a - p if a is not None and p is not None else None
+
+
 def _sigma_hat(s: dict, sigma: float) -> float | None:
     return next((r.get("sigma_hat") for r in s.get("fig7_6", []) if np.isclose(r["sigma"], sigma)), None)
 
@@ -125,10 +159,14 @@ OURS: dict[str, dict[str, Callable[[dict], Any]]] = {
     | {"second order: lowest total cost any input reaches from x0 = mu0 (open loop)":
        lambda s: s.get("open_loop_optimum", {}).get("second_order-5", {}).get("cost"),
        "... the same with the cost on the position only":
-       lambda s: s.get("open_loop_optimum", {}).get("second_order-5", {}).get("position_cost")},
+       lambda s: s.get("open_loop_optimum", {}).get("second_order-5", {}).get("position_cost")}
+    | {f"cart-pole, {n} basis, {c.upper()}: seeds with a solved policy trial": _solved(case, c)
+       for case, n in (("cartpole-10", 10), ("cartpole-50", 50)) for c in ("rbf", "gp")},
     "noise-variance": {
         "reference trials at N(0, 0.01²), σ_ε,π = 0.01 controller": lambda s: s.get("reference", {}).get("mean"),
+        "reference trials: fraction solved": lambda s: s.get("reference", {}).get("solved_fraction"),
         "σ_ε,π = 0.01 controller at σ = 0.01": lambda s: _cost(s, 0.01, 0.01),
+        "σ_ε,π = 0.01 controller at σ = 0.02": lambda s: _cost(s, 0.01, 0.02),
         "σ_ε,π = 0.04 controller at σ = 0.01": lambda s: _cost(s, 0.04, 0.01),
         "cost(σ = 0.02) / cost(σ = 0.01), σ_ε,π = 0.01 controller": lambda s: _ratio(s, 0.02),
         "cost(σ = 0.03) / cost(σ = 0.01), σ_ε,π = 0.01 controller": lambda s: _ratio(s, 0.03),
@@ -147,6 +185,9 @@ OURS: dict[str, dict[str, Callable[[dict], Any]]] = {
         "σ_ε,π = 0.01 controller, range over a": lambda s: _span(_main(s)),
     },
     "apilco-vs-pilco": {
+        **{f"{label} at σ = {sigma:g}": (lambda s, k=key, sg=sigma: _fig76(s, sg, k))
+           for sigma in (0.04, 0.08) for key, label in (("pilco", "PILCO (σ_ε,π = 0.01)"), ("apilco", "A-PILCO"))},
+        **{f"A-PILCO − PILCO at σ = {sigma:g}": (lambda s, sg=sigma: _fig76_gap(s, sg)) for sigma in (0.04, 0.08)},
         "fraction of σ > 0.01 where A-PILCO beats PILCO": lambda s: s.get("apilco_better_fraction"),
         "variance-trial σ̂ at true σ = 0.02": lambda s: _sigma_hat(s, 0.02),
         "Fig. 7-7 best policy cost (0 / 1 / 2 warm-start trials)": lambda s: " / ".join(
@@ -158,6 +199,80 @@ OURS: dict[str, dict[str, Callable[[dict], Any]]] = {
     },
 }
 FIGURE_PREFIX = {"gp-training-scaling": "gp_scaling"}
+
+
+# ------------------------------------------------------------------ seeds
+def seed_views(s: dict) -> list[dict]:
+    """One summary-like view per seed (the quantities of :data:`OURS` computed from it give that
+    seed's value), or [] for a one-seed run or a summary without per-seed data."""
+    seeds = s.get("seeds") or []
+    if len(seeds) < 2:
+        return []
+    name = s.get("experiment")
+    views = []
+    for i, seed in enumerate(seeds):
+        v = dict(s, seeds=[seed])
+        try:
+            if name in ("noise-variance", "noise-skewness", "noise-kurtosis", "noise-extremes"):
+                v["results"] = [dict(r, mean=r["per_seed"][i]["mean"],
+                                     solved_fraction=r["per_seed"][i].get("solved_fraction"))
+                                for r in s["results"]]
+                ref = s.get("reference", {})
+                if ref.get("per_seed"):
+                    v["reference"] = dict(ref, **ref["per_seed"][i])
+                v.pop("trend", None)
+            elif name == "apilco-vs-pilco":
+                fig = []
+                for r in s["fig7_6"]:
+                    r2 = dict(r, pilco=dict(r["pilco"], mean=r["pilco"]["per_seed_mean"][i]))
+                    if r.get("apilco"):
+                        r2["apilco"] = dict(r["apilco"], mean=r["apilco"]["per_seed_mean"][i])
+                        r2["sigma_hat"] = r["sigma_hat_per_seed"][i]
+                    fig.append(r2)
+                v["fig7_6"] = fig
+                changed = [r for r in fig if r["sigma"] > 0.01 and r.get("apilco")]
+                v["apilco_better_fraction"] = (float(np.mean([r["apilco"]["mean"] < r["pilco"]["mean"]
+                                                              for r in changed])) if changed else None)
+                v["fig7_7"] = [dict(r, best_policy_cost=r["best_policy_cost_per_seed"][i]) for r in s.get("fig7_7", [])]
+            elif name == "controller-choice":
+                runs = [r for r in s["runs"] if r["seed"] == seed]
+                v["runs"] = runs
+                v["best_costs"] = {c: {k: next((r["best_cost"] for r in runs if r["case"] == c
+                                                and r["controller"] == k), None) for k in ks}
+                                   for c, ks in s["best_costs"].items()}
+            else:
+                return []
+        except (KeyError, IndexError, TypeError):
+            return []
+        views.append(v)
+    return views
+
+
+def _value(fn: Callable[[dict], Any] | None, s: dict) -> Any:
+    try:
+        return fn(s) if fn else None
+    except (KeyError, TypeError, ValueError, IndexError):
+        return None
+
+
+def across_seeds(fn: Callable[[dict], Any] | None, s: dict) -> tuple[str, str]:
+    """(ours, per-seed values) of one quantity: the across-seed mean ± 95 % interval for a
+    number, the most common answer with its count for a statement; one-seed runs: the value."""
+    from ros2_pilco.experiments.executor import ci95
+
+    views = seed_views(s)
+    if not views:
+        return _fmt(_value(fn, s)), ""
+    vals = [_value(fn, v) for v in views]
+    nums = [v for v in vals if isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)]
+    if nums and len(nums) == len(vals):
+        c = ci95(nums)
+        return f"{c['mean']:.4g} ± {c['ci95']:.2g} (n = {c['n']})", ", ".join(f"{v:.3g}" for v in nums)
+    texts = [str(v) for v in vals if v is not None]
+    if not texts:
+        return "—", ""
+    top = max(set(texts), key=texts.count)
+    return f"{top} ({texts.count(top)} of {len(vals)} seeds)", "; ".join(_fmt(v) for v in vals)
 
 
 def _fmt(v: Any) -> str:
@@ -184,6 +299,19 @@ def find_summaries(d: Path) -> list[tuple[Path, dict]]:
     return out
 
 
+def _seed_text(seeds: Any) -> str:
+    if not seeds:
+        return "—"
+    seeds = list(seeds)
+    if len(seeds) > 2 and seeds == list(range(seeds[0], seeds[0] + len(seeds))):
+        return f"{seeds[0]}–{seeds[-1]}"
+    return " ".join(str(x) for x in seeds)
+
+
+def _minutes(sec: Any) -> str:
+    return "—" if not sec else (f"{sec / 60:.0f} min" if sec >= 120 else f"{sec:.0f} s")
+
+
 def _settings_items(s: dict) -> list[str]:
     items = [f"scenario: {s.get('scenario', '—')}", f"quick: {s.get('quick', False)}",
              f"seeds: {s.get('seeds', '—')}"]
@@ -195,10 +323,8 @@ def _settings_items(s: dict) -> list[str]:
             items.append(f"{k}: {s[k]}")
     if "cache" in s:
         c = s["cache"]
-        items.append(f"cache: invocation {c.get('invocation')}, {c.get('computed')} units computed, "
-                     f"{c.get('reused')} reused")
-    if "wall_seconds" in s:
-        items.append(f"wall time of the last invocation: {s['wall_seconds']:.0f} s")
+        items.append(f"units: {c.get('computed')} computed in the last invocation ({c.get('executor', 'local')} "
+                     f"executor), {c.get('reused')} read from earlier runs, unit time {_minutes(c.get('unit_seconds'))}")
     return items
 
 
@@ -207,25 +333,35 @@ def build_blocks(dirs: list[Path], out_dir: Path) -> list[tuple]:
     ("img", relpath, caption), ("pre", text)."""
     found = [(d, p, s) for d in dirs for p, s in find_summaries(d)]
     blocks: list[tuple] = [("h1", "ros2_pilco experiment report"),
-                           ("p", f"Generated {datetime.datetime.now().isoformat(timespec='seconds')} from "
-                                 + ", ".join(str(d) for d in dirs) + ".")]
+                           ("p", "Generated by `ros2-pilco report` from " + ", ".join(str(d) for d in dirs) + ".")]
     rows = []
     for d, _, s in found:
         name = s["experiment"]
         for q, ref in THESIS.get(name, {}).items():
-            fn = OURS.get(name, {}).get(q)
-            try:
-                ours = fn(s) if fn else None
-            except (KeyError, TypeError, ValueError, IndexError):
-                ours = None
-            run = ", ".join(v for v in (s.get("scenario"), "quick" if s.get("quick") else None) if v)
-            rows.append((name, q, _fmt(ours), _fmt(ref), f"{d} ({run})" if run else str(d)))
+            ours, per_seed = across_seeds(OURS.get(name, {}).get(q), s)
+            run = ", ".join(v for v in (s.get("scenario"), "quick" if s.get("quick") else None,
+                                        f"seeds {_seed_text(s.get('seeds'))}") if v)
+            rows.append((name, q, ours, per_seed or "—", _fmt(ref), f"{d} ({run})" if run else str(d)))
     blocks += [("h2", "Our numbers beside the thesis's"),
                ("p", "Thesis values: Chapter 4 for the second-order system and the cart-pole, Chapters 6 and 7 "
-                     "for the cart-pole only (100 evaluation trials of 4 s, ten learning iterations). Quick runs "
-                     "use tiny learning budgets (and the second-order system), so their numbers only show that "
-                     "the pipeline works; compare full runs. — means not measured in these runs."),
-               ("table", ("experiment", "quantity", "ours", "thesis", "run"), rows)]
+                     "for the cart-pole only (100 evaluation trials of 4 s, ten learning iterations). With several "
+                     "seeds, *ours* is the mean over the seeds' values ± the half-width of the 95 % t-interval "
+                     "across seeds (one learned controller per seed: the spread between controllers, not the "
+                     "standard error over the evaluation trials of one); the per-seed values follow. A fraction "
+                     "of seeds is the mean of 1 (yes) and 0 (no) per seed. Quick runs use tiny learning budgets (and "
+                     "the second-order system), so their numbers only show that the pipeline works; compare full "
+                     "runs. — means not measured in these runs."),
+               ("table", ("experiment", "quantity", "ours", "per seed", "thesis", "run"), rows)]
+    timing = [(s["experiment"], str(d), _seed_text(s.get("seeds")), (s.get("cache") or {}).get("executor", "local"),
+               _minutes((s.get("cache") or {}).get("unit_seconds")), str((s.get("cache") or {}).get("computed", "—")))
+              for d, _, s in found if s.get("cache")]
+    if timing:
+        blocks += [("h2", "Work per study"),
+                   ("p", "Unit time: the summed run times of the study's units (learned controllers, evaluations, "
+                         "relearning sessions) as recorded in their files, i.e. the wall time on one worker; N "
+                         "workers take about 1/N of it when the units are many."),
+                   ("table", ("experiment", "directory", "seeds", "executor", "unit time", "units computed last run"),
+                    timing)]
     if not found:
         blocks.append(("p", "No experiment summaries found."))
     for d in dirs:
