@@ -467,8 +467,9 @@ def run_tasks(tasks: Sequence[Task], out: Path, executor: Any = None, *, progres
                     finish(key, store.load(key), "elsewhere")
                     continue
                 todo.remove(key)
+                t0 = time.perf_counter()  # before submit: the local executor runs the task in it
                 handle = executor.submit(t, {name: values[d] for name, d in t.deps.items()})
-                running[handle] = (key, claim, time.perf_counter())
+                running[handle] = (key, claim, t0)
             if not running:
                 if todo and blocked:
                     time.sleep(poll_seconds)

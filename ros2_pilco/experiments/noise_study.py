@@ -241,7 +241,7 @@ def _plot_cost(study: NoiseStudy, summary: dict[str, Any], path: Path) -> None:
                     label=f"σ_ε,π = {s:g}")
         if len(summary["seeds"]) > 1:  # each seed's controller, thin: the spread between seeds
             for i in range(len(summary["seeds"])):
-                a2.plot(xs, [r["per_seed"][i]["mean"] for r in rs], color=colour, ls=ls, lw=0.5, alpha=0.35)
+                a2.plot(xs, [r["per_seed"][i]["mean"] for r in rs], color=colour, ls=ls, lw=0.8, alpha=0.5)
     ref = summary["reference"]
     a2.axhline(ref["mean"], color="k", lw=0.8, label=f"reference N(0, {BASE_SIGMA:g}²): {ref['mean']:.2f}")
     a2.set_xlabel(study.label)
