@@ -67,6 +67,10 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if args.name == "gp-training-scaling":
         from ros2_pilco.experiments import gp_scaling
 
+        if args.executor != "local" or args.ray_address:
+            raise ValueError("gp-training-scaling measures training times with its own worker processes; "
+                             "run it alone, without --executor")
+
         s = gp_scaling.run(out, quick=args.quick, seeds=tuple(args.seeds or (0,)))
         for r in s["rows"]:
             print(f"n={r['n']:5d}: batched {r['batched_reduction_pct']:6.1f} %, "

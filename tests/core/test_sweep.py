@@ -27,8 +27,7 @@ def test_a_bad_setting_is_rejected_before_any_learning(tmp_path, capsys):
     assert not (tmp_path / "units").exists()
 
 
-def test_sweep_learns_every_setting_and_seed_and_tabulates_success(tmp_path, monkeypatch):
-    monkeypatch.setenv("ROS2_PILCO_JAX_CACHE", str(tmp_path / "jax"))
+def test_sweep_learns_every_setting_and_seed_and_tabulates_success(tmp_path):
     out = tmp_path / "sw"
     args = ["sweep", "second_order", "--set", "learning.policy_iters=3,6", "--seeds", "0", "1", "--trials", "1",
             "--fix", "learning.gp_train_iters=10",
