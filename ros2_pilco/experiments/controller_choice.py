@@ -188,5 +188,6 @@ def _plot(case: Case, runs: list[dict[str, Any]], path: Path, all_seeds: list[di
         a_u.set_ylabel("u")
         a_u.set_xlabel("time [s]")
     fig.suptitle(f"Controller choice, {case.name} ({case.num_basis} basis functions, H = {case.horizon}; "
-                 f"cf. {case.figure}), seed {runs[0]['seed']}")
+                 f"cf. {case.figure}); bars and trajectories: seed {runs[0]['seed']}"
+                 + (f", lines: each of {len(all_seeds) // 2} seeds" if all_seeds and len(all_seeds) > 2 else ""))
     save(fig, path)
