@@ -235,3 +235,29 @@ def test_learned_controllers_are_keyed_by_learning_settings_only():
     other = scn.with_overrides({"learning.policy_iters": 10})
     assert digest(learning_settings(same)) == digest(learning_settings(scn))
     assert digest(learning_settings(other)) != digest(learning_settings(scn))
+
+
+def test_report_gives_each_quantity_across_seeds_with_a_t_interval(tmp_path):
+    """A two-controller, three-seed noise-variance summary (made by hand): the report computes
+    each quantity per seed and shows the mean with the 95 % t-interval across seeds."""
+    from scipy import stats
+
+    from ros2_pilco.experiments.report import OURS, across_seeds, seed_views
+
+    per = {0.01: [7.0, 9.0, 14.0], 0.02: [8.0, 12.0, 15.0]}
+    results = [{"sigma_pi": 0.01, "setting": v, "mean": float(np.mean(m)), "sem": 0.1, "solved_fraction": 0.5,
+                "per_seed": [{"seed": s, "mean": x, "solved_fraction": 0.5} for s, x in zip((1, 2, 3), m)]}
+               for v, m in per.items()]
+    s = {"experiment": "noise-variance", "seeds": [1, 2, 3], "results": results,
+         "reference": {"mean": 10.0, "per_seed": [{"seed": k, "mean": 9.0 + k, "solved_fraction": 1.0}
+                                                 for k in (1, 2, 3)]}}
+    assert len(seed_views(s)) == 3 and seed_views(dict(s, seeds=[1])) == []
+    ours, per_seed = across_seeds(OURS["noise-variance"]["cost(σ = 0.02) / cost(σ = 0.01), σ_ε,π = 0.01 controller"], s)
+    ratios = [b / a for a, b in zip(per[0.01], per[0.02])]  # per seed, then across seeds
+    half = stats.t.ppf(0.975, 2) * np.std(ratios, ddof=1) / np.sqrt(3)
+    assert ours == f"{np.mean(ratios):.4g} ± {half:.2g} (n = 3)"
+    assert per_seed == ", ".join(f"{r:.3g}" for r in ratios)
+    ours, _ = across_seeds(OURS["noise-variance"]["reference trials at N(0, 0.01²), σ_ε,π = 0.01 controller"], s)
+    assert ours.startswith("11 ± ")  # seeds' reference means 10, 11, 12
+    best, _ = across_seeds(OURS["noise-variance"]["best controller at the largest σ"], s)
+    assert best == "σ_ε,π = 0.01 (3 of 3 seeds)"
