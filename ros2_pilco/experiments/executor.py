@@ -444,32 +444,38 @@ def run_tasks(tasks: Sequence[Task], out: Path, executor: Any = None, *, progres
 
     try:
         while todo or running:
-            blocked = False
-            for key in list(todo):
-                if len(running) >= executor.slots:
-                    break
-                t = by_key[key]
-                if any(d not in values for d in t.deps.values()):
-                    continue
-                store = st[t.kind]
-                if store.exists(key):
+            blocked, rescan = False, True
+            while rescan:  # again after a result read from a file: it may free dependants
+                rescan = False
+                # dependants of finished tasks before new roots: a learned controller's evaluations
+                # run before the next controller is learned, so results arrive seed by seed
+                for key in sorted(todo, key=lambda k: not by_key[k].deps):
+                    if len(running) >= executor.slots:
+                        break
+                    t = by_key[key]
+                    if any(d not in values for d in t.deps.values()):
+                        continue
+                    store = st[t.kind]
+                    if store.exists(key):
+                        todo.remove(key)
+                        finish(key, store.load(key), "elsewhere" if key in seen_claimed else "reused")
+                        rescan = True
+                        continue
+                    claim = FileClaim.take(store.claim_path(key))
+                    if claim is None:  # another driver computes it: look again later
+                        seen_claimed.add(key)
+                        blocked = True
+                        continue
+                    if store.exists(key):  # finished between the look and the claim
+                        claim.release()
+                        todo.remove(key)
+                        finish(key, store.load(key), "elsewhere")
+                        rescan = True
+                        continue
                     todo.remove(key)
-                    finish(key, store.load(key), "elsewhere" if key in seen_claimed else "reused")
-                    continue
-                claim = FileClaim.take(store.claim_path(key))
-                if claim is None:  # another driver computes it: look again later
-                    seen_claimed.add(key)
-                    blocked = True
-                    continue
-                if store.exists(key):  # finished between the look and the claim
-                    claim.release()
-                    todo.remove(key)
-                    finish(key, store.load(key), "elsewhere")
-                    continue
-                todo.remove(key)
-                t0 = time.perf_counter()  # before submit: the local executor runs the task in it
-                handle = executor.submit(t, {name: values[d] for name, d in t.deps.items()})
-                running[handle] = (key, claim, t0)
+                    t0 = time.perf_counter()  # before submit: the local executor runs the task in it
+                    handle = executor.submit(t, {name: values[d] for name, d in t.deps.items()})
+                    running[handle] = (key, claim, t0)
             if not running:
                 if todo and blocked:
                     time.sleep(poll_seconds)
