@@ -91,9 +91,13 @@ def _main(s: dict) -> list[dict]:
     return [r for r in s.get("results", []) if np.isclose(r["sigma_pi"], 0.01)]
 
 
+def _controllers(s: dict) -> int:
+    return len({r["sigma_pi"] for r in s.get("results", [])})
+
+
 def _best_at_largest(s: dict) -> str | None:
     rs = s.get("results", [])
-    if not rs:
+    if _controllers(s) < 2:  # a choice needs two controllers
         return None
     top = max(r["setting"] for r in rs)
     best = min((r for r in rs if r["setting"] == top), key=lambda r: r["mean"])
@@ -101,6 +105,8 @@ def _best_at_largest(s: dict) -> str | None:
 
 
 def _best_on_average(s: dict) -> str | None:
+    if _controllers(s) < 2:
+        return None
     by: dict[float, list[float]] = {}
     for r in s.get("results", []):
         by.setdefault(r["sigma_pi"], []).append(r["mean"])
