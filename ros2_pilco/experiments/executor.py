@@ -396,11 +396,17 @@ class Results:
         return self.values[key]
 
 
-def _eta(seconds: Iterable[float], remaining: int, slots: int) -> str:
-    s = list(seconds)
-    if not s or remaining <= 0:
+def _eta(durations: Mapping[str, list[float]], remaining: Iterable[Task], slots: int) -> str:
+    """Time left: each remaining task at the mean run time of the finished tasks of its
+    function (a learned controller takes minutes, an evaluation seconds), over the workers."""
+    done = [d for ds in durations.values() for d in ds]
+    if not done:
         return ""
-    left = sum(s) / len(s) * remaining / max(1, slots)
+    overall = sum(done) / len(done)
+    left = sum(sum(durations[t.fn.__name__]) / len(durations[t.fn.__name__]) if durations.get(t.fn.__name__)
+               else overall for t in remaining) / max(1, slots)
+    if left <= 0:
+        return ""
     return f", about {left / 60:.0f} min left" if left >= 90 else f", about {left:.0f} s left"
 
 
@@ -432,7 +438,7 @@ def run_tasks(tasks: Sequence[Task], out: Path, executor: Any = None, *, progres
     running: dict[Any, tuple[str, FileClaim, float]] = {}
     attempts: dict[str, int] = {}
     seen_claimed: set[str] = set()
-    durations: list[float] = []
+    durations: dict[str, list[float]] = {}
     total = len(todo)
 
     how_got: dict[str, str] = {}
@@ -501,11 +507,12 @@ def run_tasks(tasks: Sequence[Task], out: Path, executor: Any = None, *, progres
                 if t.kind == "controller" and hasattr(executor, "remember"):
                     executor.remember(stored, handle)
                 finish(key, stored, "computed")
-                durations.append(took)
+                durations.setdefault(t.fn.__name__, []).append(took)
                 done = len(values)
+                left = [by_key[k] for k in todo] + [by_key[k] for k, _, _ in running.values()]
                 progress(f"[{executor.name}] {done}/{total} units done ({stats.reused} reused, "
                          f"{stats.elsewhere} by other drivers), {len(running)} running"
-                         f"{_eta(durations, total - done - len(running), executor.slots)}: {t.label or key}")
+                         f"{_eta(durations, left, executor.slots)}: {t.label or key}")
     except BaseException:
         for key, claim, _ in running.values():
             claim.release()
