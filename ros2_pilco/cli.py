@@ -84,6 +84,10 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if args.name == "gp-training-scaling":
         from ros2_pilco.experiments import gp_scaling
 
+        if args.executor != "local" or args.ray_address:
+            raise ValueError("gp-training-scaling measures training times with its own worker processes; "
+                             "run it alone, without --executor")
+
         s = gp_scaling.run(out, quick=args.quick, seeds=tuple(args.seeds or (0,)))
         for r in s["rows"]:
             print(f"n={r['n']:5d}: batched {r['batched_reduction_pct']:6.1f} %, "
@@ -92,6 +96,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         return 0
     import importlib
 
+    from ros2_pilco.experiments.executor import one_thread_per_worker
+
+    one_thread_per_worker()  # before numpy loads: the same BLAS threading on every executor
     bad = [kv for kv in (args.set or []) if "=" not in kv]
     if bad:
         raise ValueError(f"--set wants KEY=VALUE, got {bad[0]!r}")
@@ -103,10 +110,53 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         if args.name != "apilco-vs-pilco":
             raise SystemExit("--relearn-sigmas applies to apilco-vs-pilco only")
         kwargs["relearn_sigmas"] = tuple(args.relearn_sigmas)
-    s = module.run(args.name, out, **kwargs) if STUDY_MODULES[args.name] == "noise_study" else module.run(out, **kwargs)
+    for opt, names in (("grid", ("noise_study",)), ("sigma_pi", ("noise_study",)),
+                       ("sigmas", ("apilco_vs_pilco",)), ("warm_starts", ("apilco_vs_pilco",))):
+        if getattr(args, opt, None) is not None:
+            if STUDY_MODULES[args.name] not in names:
+                raise SystemExit(f"--{opt.replace('_', '-')} does not apply to {args.name}")
+            kwargs[opt] = tuple(getattr(args, opt))
+    from ros2_pilco.experiments.executor import make_executor
+
+    executor = make_executor(args.executor, jobs=args.jobs, ray_address=args.ray_address,
+                             progress=lambda line: print(line, flush=True))
+    try:
+        kwargs["executor"] = executor
+        s = (module.run(args.name, out, **kwargs) if STUDY_MODULES[args.name] == "noise_study"
+             else module.run(out, **kwargs))
+    finally:
+        executor.close()
     c = s["cache"]
-    print(f"{args.name}: {c['computed']} units computed, {c['reused']} reused from the cache, "
+    print(f"{args.name}: {c['computed']} units computed, {c['reused']} reused from earlier runs, "
+          f"{c.get('by_other_drivers', 0)} by other drivers ({args.executor} executor), "
           f"{s['wall_seconds']:.0f} s -> {out / (args.name + '.json')}", flush=True)
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from ros2_pilco.experiments.executor import make_executor, one_thread_per_worker
+
+    one_thread_per_worker()
+    from ros2_pilco.experiments import sweep
+
+    grid = sweep.parse_grid(args.set or [])
+    fixed = dict(kv.split("=", 1) for kv in (args.fix or []) if "=" in kv)
+    if len(fixed) != len(args.fix or []):
+        raise ValueError("--fix wants KEY=VALUE")
+    out = Path(args.out)
+    n = len(sweep.points(grid)) * len(args.seeds)
+    print(f"sweep of {args.scenario}: {n} learning runs ({len(sweep.points(grid))} settings x {len(args.seeds)} "
+          f"seeds) on the {args.executor} executor, output in {out}", flush=True)
+    executor = make_executor(args.executor, jobs=args.jobs, ray_address=args.ray_address,
+                             progress=lambda line: print(line, flush=True))
+    try:
+        s = sweep.run(args.scenario, out, grid, seeds=tuple(args.seeds), trials=args.trials, fixed=fixed,
+                      executor=executor, progress=lambda line: print(line, flush=True))
+    finally:
+        executor.close()
+    c = s["cache"]
+    print(f"sweep: {c['computed']} runs computed, {c['reused']} reused, {s['wall_seconds']:.0f} s -> "
+          f"{out / 'sweep.csv'}, {out / 'sweep.png'}", flush=True)
     return 0
 
 
@@ -209,6 +259,16 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--set", action="append", metavar="KEY=VALUE",
                         help="override a scenario setting, e.g. --set learning.policy_iters=50 (repeatable)")
 
+    def executor_args(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--executor", choices=("local", "processes", "ray"), default="local",
+                        help="where the units run: this process, --jobs worker processes, or a Ray cluster")
+        sp.add_argument("--jobs", type=int, default=None,
+                        help="workers (processes: default the CPU count; ray: CPUs of the private cluster, or "
+                             "the most units in flight on --ray-address)")
+        sp.add_argument("--ray-address", default=None,
+                        help="host:port of a running Ray head node (`ray start --head`), or 'auto'; "
+                             "default: a private one-machine cluster on loopback")
+
     sp = sub.add_parser("learn", help="run the PILCO loop offline in simulation",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
                         description="Random trial(s), then train model / optimise policy / apply it, per trial. "
@@ -259,7 +319,34 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--relearn-sigmas", type=float, nargs="+", default=None,
                     help="apilco-vs-pilco: noise sigmas (of 0.01 ... 0.1) that get an A-PILCO relearning session, "
                          "each a full learning session (default: all ten; PILCO is evaluated at all of them)")
+    executor_args(sp)
+    sp.add_argument("--grid", type=float, nargs="+", default=None,
+                    help="noise-*: the settings to evaluate (default: the study's grid)")
+    sp.add_argument("--sigma-pi", type=float, nargs="+", default=None,
+                    help="noise-*: the sigma_eps,pi controllers to learn and evaluate (must include 0.01)")
+    sp.add_argument("--sigmas", type=float, nargs="+", default=None,
+                    help="apilco-vs-pilco: the noise sigmas where PILCO is evaluated (default 0.01 ... 0.1)")
+    sp.add_argument("--warm-starts", type=int, nargs="*", default=None,
+                    help="apilco-vs-pilco: the Fig. 7-7 curves (old-controller trials of 0, 1, 2); "
+                         "none given: no Fig. 7-7")
     sp.set_defaults(func=cmd_experiment)
+
+    sp = sub.add_parser("sweep", help="learn over a grid of scenario settings and seeds (table + plot)",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                        description="Every combination of the --set values is learned with every seed (as "
+                                    "`ros2-pilco learn`); writes sweep.csv, sweep.json and sweep.png (success rate, "
+                                    "interaction time to solve and best cost per setting, with 95 %% intervals "
+                                    "across seeds). Each run is one unit: an interrupted sweep resumes.")
+    sp.add_argument("scenario", help="scenario name or YAML file")
+    sp.add_argument("--set", action="append", metavar="KEY=V1,V2,...", required=True,
+                    help="a swept setting and its values, e.g. --set controller.num_basis=10,50,100 (repeatable: "
+                         "the grid is the product)")
+    sp.add_argument("--fix", action="append", metavar="KEY=VALUE", help="a setting held fixed (repeatable)")
+    sp.add_argument("--seeds", type=int, nargs="+", default=[0], help="seeds of every setting")
+    sp.add_argument("--trials", type=int, default=None, help="learning iterations (default: the scenario's)")
+    sp.add_argument("--out", default="runs/sweep", help="output directory")
+    executor_args(sp)
+    sp.set_defaults(func=cmd_sweep)
 
     sp = sub.add_parser("report", help="assemble experiment results into a Markdown + HTML report",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
