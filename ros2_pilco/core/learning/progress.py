@@ -6,9 +6,17 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
-from ros2_pilco.core.learning.runner import Outcome, SessionHooks, SessionRequest, SessionSettings, SessionStart, Trial
+from ros2_pilco.core.learning.runner import (
+    DoneTrial,
+    Outcome,
+    SessionHooks,
+    SessionRequest,
+    SessionSettings,
+    SessionStart,
+    Trial,
+)
 from ros2_pilco.core.policy.search import SearchProgress
 
 NAN = float("nan")
@@ -65,6 +73,12 @@ class ProgressHooks(SessionHooks):
         self.progress = SessionProgress(session=number, phase="starting", max_trials=settings.max_trials)
         self.changed(self.progress)
 
+    def resumed(self, number: int, done: Sequence[DoneTrial], settings: SessionSettings) -> None:
+        self.progress = SessionProgress(session=number, phase="starting", max_trials=settings.max_trials,
+                                        trial=len(done), costs=[d.cost for d in done if d.kind != "variance"],
+                                        policy_trials=sum(d.kind == "policy" for d in done))
+        self.changed(self.progress)
+
     def phase(self, number: int, phase: str, trial: int) -> None:
         p = self.progress
         p.session, p.phase, p.trial = number, phase, trial
@@ -114,6 +128,10 @@ class MultiHooks(SessionHooks):
     def search_progress(self, *a: Any) -> None:
         for h in self.hooks:
             h.search_progress(*a)
+
+    def resumed(self, *a: Any) -> None:
+        for h in self.hooks:
+            h.resumed(*a)
 
     def trial(self, *a: Any) -> None:
         for h in self.hooks:

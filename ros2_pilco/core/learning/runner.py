@@ -93,6 +93,9 @@ class SessionHooks:
     def started(self, number: int, request: SessionRequest, start: SessionStart, settings: SessionSettings) -> None:
         """A new session begins (not called when one is resumed)."""
 
+    def resumed(self, number: int, done: Sequence[DoneTrial], settings: SessionSettings) -> None:
+        """Session ``number`` goes on after a restart with its trials ``done``."""
+
     def phase(self, number: int, phase: str, trial: int) -> None:
         """The session enters ``phase`` (``<kind>_trial``, ``training_model``, ``optimising_policy``)."""
 
@@ -271,6 +274,8 @@ class SessionRunner:
             self.hooks.started(number, request, start, self.settings)
             if start.policy is not None:
                 self.hooks.policy(number, "start", start.policy, {"after_trials": 0})
+        else:
+            self.hooks.resumed(number, done, self.settings)
         sigma_pi = request.sigma_pi
         sigma_hat = None
         if request.variance_trial:

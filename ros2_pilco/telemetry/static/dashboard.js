@@ -39,6 +39,7 @@ function apply(f) {
   S.samples = f.samples ?? S.samples;
   for (const p of f.points || []) addPoint(p);
   if (f.trials) S.trials = f.trials;
+  if (f.status) S.status = f.status;
   for (const e of f.events || []) S.events.push(e);
   if (f.type === "update" && f.publish_ns) pendingLatency.push(f.publish_ns);
   dirty = true;
