@@ -1,6 +1,7 @@
 """A-PILCO offline on the second-order system: detection, variance trial, relearning."""
 
 import json
+import re
 
 import pytest
 
@@ -34,7 +35,7 @@ def test_noise_step_is_detected_estimated_and_relearned(tmp_path, capsys):
     for name in ("sigma_tracking.png", "chi2.png", "cost_over_time.png"):
         assert (out / name).stat().st_size > 1000
     printed = capsys.readouterr().out
-    assert "trigger at t =" in printed and "variance trial: sigma_hat" in printed
+    assert "trigger at t =" in printed and re.search(r"\[variance\s*\].* sigma_hat 0\.0\d+", printed), printed
 
 
 @pytest.mark.parametrize("keep", [False, True])

@@ -244,10 +244,15 @@ def test_report_gives_each_quantity_across_seeds_with_a_t_interval(tmp_path):
 
     from ros2_pilco.experiments.report import OURS, across_seeds, seed_views
 
-    per = {0.01: [7.0, 9.0, 14.0], 0.02: [8.0, 12.0, 15.0]}
-    results = [{"sigma_pi": 0.01, "setting": v, "mean": float(np.mean(m)), "sem": 0.1, "solved_fraction": 0.5,
-                "per_seed": [{"seed": s, "mean": x, "solved_fraction": 0.5} for s, x in zip((1, 2, 3), m)]}
-               for v, m in per.items()]
+    per = {0.01: [7.0, 9.0, 14.0], 0.02: [8.0, 12.0, 15.0]}  # the sigma_eps,pi = 0.01 controller
+    other = {0.01: [8.0, 10.0, 15.0], 0.02: [9.0, 13.0, 16.0]}  # a sigma_eps,pi = 0.02 one, worse everywhere
+
+    def rows(sigma_pi, costs):
+        return [{"sigma_pi": sigma_pi, "setting": v, "mean": float(np.mean(m)), "sem": 0.1, "solved_fraction": 0.5,
+                 "per_seed": [{"seed": s, "mean": x, "solved_fraction": 0.5} for s, x in zip((1, 2, 3), m)]}
+                for v, m in costs.items()]
+
+    results = rows(0.01, per) + rows(0.02, other)
     s = {"experiment": "noise-variance", "seeds": [1, 2, 3], "results": results,
          "reference": {"mean": 10.0, "per_seed": [{"seed": k, "mean": 9.0 + k, "solved_fraction": 1.0}
                                                  for k in (1, 2, 3)]}}
@@ -261,3 +266,5 @@ def test_report_gives_each_quantity_across_seeds_with_a_t_interval(tmp_path):
     assert ours.startswith("11 ± ")  # seeds' reference means 10, 11, 12
     best, _ = across_seeds(OURS["noise-variance"]["best controller at the largest σ"], s)
     assert best == "σ_ε,π = 0.01 (3 of 3 seeds)"
+    one, _ = across_seeds(OURS["noise-variance"]["best controller at the largest σ"], dict(s, results=rows(0.01, per)))
+    assert one == "—"  # one controller: nothing to choose between

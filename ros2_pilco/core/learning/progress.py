@@ -73,7 +73,7 @@ class ProgressHooks(SessionHooks):
         self.progress = SessionProgress(session=number, phase="starting", max_trials=settings.max_trials)
         self.changed(self.progress)
 
-    def resumed(self, number: int, done: Sequence[DoneTrial], settings: SessionSettings) -> None:
+    def continued(self, number: int, done: Sequence[DoneTrial], settings: SessionSettings) -> None:
         self.progress = SessionProgress(session=number, phase="starting", max_trials=settings.max_trials,
                                         trial=len(done), costs=[d.cost for d in done if d.kind != "variance"],
                                         policy_trials=sum(d.kind == "policy" for d in done))
@@ -129,9 +129,9 @@ class MultiHooks(SessionHooks):
         for h in self.hooks:
             h.search_progress(*a)
 
-    def resumed(self, *a: Any) -> None:
+    def continued(self, *a: Any) -> None:
         for h in self.hooks:
-            h.resumed(*a)
+            h.continued(*a)
 
     def trial(self, *a: Any) -> None:
         for h in self.hooks:

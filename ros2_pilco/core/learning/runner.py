@@ -93,7 +93,7 @@ class SessionHooks:
     def started(self, number: int, request: SessionRequest, start: SessionStart, settings: SessionSettings) -> None:
         """A new session begins (not called when one is resumed)."""
 
-    def resumed(self, number: int, done: Sequence[DoneTrial], settings: SessionSettings) -> None:
+    def continued(self, number: int, done: Sequence[DoneTrial], settings: SessionSettings) -> None:
         """Session ``number`` goes on after a restart with its trials ``done``."""
 
     def phase(self, number: int, phase: str, trial: int) -> None:
@@ -275,7 +275,7 @@ class SessionRunner:
             if start.policy is not None:
                 self.hooks.policy(number, "start", start.policy, {"after_trials": 0})
         else:
-            self.hooks.resumed(number, done, self.settings)
+            self.hooks.continued(number, done, self.settings)
         sigma_pi = request.sigma_pi
         sigma_hat = None
         if request.variance_trial:
