@@ -55,7 +55,8 @@ class ControllerNode(Node):
         self.limit = declare_max_effort(self, scn)
         top = float(self.limit.max_effort.max())
         self.specs = [
-            ParamSpec("mode", "zero", "zero | random (uniform in +-min(u_max, max_effort)) | policy", choices=MODES),
+            ParamSpec("mode", "zero", "zero | random (uniform in +-min(u_max, max_effort)) | policy", choices=MODES,
+                      quiet=True),  # the learner sets it for every trial; /diagnostics shows it
             ParamSpec("u_max", min(float(scn.controller.u_max), top), "amplitude of random commands, at most "
                       "max_effort per control (policy mode uses the policy's own u_max, refused above max_effort)",
                       1e-9, top),

@@ -44,6 +44,7 @@ class ParamSpec:
     ``array_type``: for list parameters whose default may be empty (``"int"`` / ``"double"`` /
     ``"string"``). ``low``/``high``: inclusive numeric range (both or neither).
     ``choices``: allowed string values. ``read_only``: only settable at start-up.
+    ``quiet``: a change is logged at debug level (a value another node sets at every trial).
     """
 
     name: str
@@ -54,6 +55,7 @@ class ParamSpec:
     choices: tuple[str, ...] = ()
     read_only: bool = False
     array_type: str | None = None
+    quiet: bool = False
 
     def descriptor(self) -> ParameterDescriptor:
         d = ParameterDescriptor(name=self.name, description=self.description, read_only=self.read_only)
@@ -218,8 +220,11 @@ class ParamWatcher:
         for p in mine:
             self.values[p.name] = _plain(p.value)
             changed.add(p.name)
-        self._node.get_logger().info("parameters changed: "
-                                     + ", ".join(f"{n}={self.values[n]!r}" for n in sorted(changed)))
+        text = "parameters changed: " + ", ".join(f"{n}={self.values[n]!r}" for n in sorted(changed))
+        if all(self._specs[n].quiet for n in changed):
+            self._node.get_logger().debug(text)
+        else:
+            self._node.get_logger().info(text)
         if self._apply is not None:
             try:
                 self._apply(dict(self.values), changed)
