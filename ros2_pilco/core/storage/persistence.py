@@ -225,7 +225,29 @@ def load_dataset(path: str | Path) -> tuple[Dataset, dict[str, Any]]:
     return ds, meta
 
 
-class DirectoryLock:
+class _HeldFlock:
+    """An ``flock`` held through an open descriptor ``_fd`` (None: none held); closing the
+    descriptor releases it, and so does the end of the process, however it ends."""
+
+    _fd: int | None = None
+
+    def release(self) -> None:
+        """Drop the lock (idempotent)."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> Any:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+    def __del__(self) -> None:
+        self.release()
+
+
+class DirectoryLock(_HeldFlock):
     """Exclusive lock on a directory for its one writer (``<dir>/.lock``, ``flock``).
 
     Taken at construction (``DirectoryLock(path)``, or as a context manager); raises
@@ -253,23 +275,9 @@ class DirectoryLock:
         os.write(fd, f"{os.getpid()}\n".encode())
         self._fd = fd
 
-    def release(self) -> None:
-        """Drop the lock (idempotent)."""
-        if self._fd is not None:
-            os.close(self._fd)  # closing the descriptor releases the flock
-            self._fd = None
-
-    def __enter__(self) -> DirectoryLock:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.release()
-
-    def __del__(self) -> None:
-        self.release()
 
 
-class FileClaim:
+class FileClaim(_HeldFlock):
     """Exclusive ``flock`` on one lock file, for work that one process at a time may do.
 
     ``FileClaim.take(path)`` returns a held claim, or None at once when another process (or
@@ -305,20 +313,6 @@ class FileClaim:
             fcntl.flock(fd, fcntl.LOCK_EX)
         return cls(path, fd)
 
-    def release(self) -> None:
-        """Drop the claim (idempotent)."""
-        if self._fd is not None:
-            os.close(self._fd)
-            self._fd = None
-
-    def __enter__(self) -> FileClaim:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.release()
-
-    def __del__(self) -> None:
-        self.release()
 
 
 class Journal:
