@@ -219,6 +219,9 @@ class LearnerNode(Node):
             self.sigma_pi = float(r.config.get("sigma_pi", self.sigma_pi))
         if r.session and r.ended:
             self.solved = bool(r.ended.get("solved"))
+            self.progress.progress = SessionProgress.resumed(r.session, "operating", self.values["max_trials"],
+                                                             [(t["kind"], float(t["cost"])) for t in r.trials])
+            self.data_points = int(r.trials[-1].get("data_points", 0)) if r.trials else 0
             threading.Thread(target=self._operate, args=(self.policy,), daemon=True).start()
         elif r.session and self.values["auto_start"]:
             start_rec = next((p for p in r.policies if p.get("tag") == "start"), None)

@@ -320,7 +320,8 @@ class LearnerHooks(SessionHooks):
         extra = {k: rec[k] for k in ("sigma_estimate",) if k in rec}
         if rec["kind"] == "policy":
             extra["fresh"] = rec.get("policy_fresh", False)  # a fresh controller's result: the stall count restarts
-        self.store.event({"type": "trial", **meta, "artifact": path, "steps": rec["steps"], **extra})
+        self.store.event({"type": "trial", **meta, "artifact": path, "steps": rec["steps"],
+                          "data_points": rec["data_points"], **extra})
         n = self.node
         n.data_points, n.model_s, n.policy_s = rec["data_points"], rec["model_seconds"], rec["policy_seconds"]
         if rec.get("sigma_estimate") is not None:

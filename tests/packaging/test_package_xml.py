@@ -21,7 +21,7 @@ ROSDEP_KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "pyth
                "matplotlib": "python3-matplotlib", "filelock": "python3-filelock", "pytest": "python3-pytest",
                "tqdm": "python3-tqdm", "aiohttp": "python3-aiohttp"}
 #: Imported, but with no rosdep key: installed with pip (docs/install.md says how).
-PIP_ONLY = {"jax": "jax", "mcap": "mcap", "mcap_ros2": "mcap-ros2-support"}  # module -> pip name
+PIP_ONLY = {"jax": "jax", "mcap": "mcap", "mcap_ros2": "mcap-ros2-support", "ray": "ray"}  # module -> pip name
 RUNTIME_KINDS = {"depend", "exec_depend"}
 INTERNAL = {"ros2_pilco", "tests"}
 

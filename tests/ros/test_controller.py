@@ -63,8 +63,8 @@ def test_modes_policy_validation_bad_states_and_diagnostics(ros):
         np.testing.assert_array_equal(loop.state(y), ref.uniform(-U_MAX, U_MAX, size=1))
     # policy mode: u = S(pi(features(y))) of the late-joined policy
     assert set_params(ros, "controller", mode="policy")[0].successful
-    for y in ys:
-        np.testing.assert_allclose(loop.state(y), good.action(y), rtol=1e-12, atol=1e-12)
+    for y in ys:  # equal up to rounding: the message carries the policy's arrays, the controller rebuilds it
+        np.testing.assert_allclose(loop.state(y), good.action(y), rtol=1e-9, atol=1e-9)
     assert not set_params(ros, "controller", mode="banana")[0].successful
 
     # invalid policies are rejected and the last good one is kept

@@ -45,6 +45,13 @@ class SessionProgress:
     iteration_seconds: list[float] = field(default_factory=list)
     _iteration_start: float | None = None
 
+    @classmethod
+    def resumed(cls, session: int, phase: str, max_trials: int,
+                trials: Sequence[tuple[str, float]]) -> SessionProgress:
+        """The progress of a session with these journalled ``(kind, cost)`` trials."""
+        return cls(session=session, phase=phase, max_trials=max_trials, trial=len(trials),
+                   costs=[c for k, c in trials if k != "variance"], policy_trials=sum(k == "policy" for k, _ in trials))
+
     @property
     def eta_seconds(self) -> float:
         left = max(0, self.max_trials - self.policy_trials)
@@ -74,9 +81,8 @@ class ProgressHooks(SessionHooks):
         self.changed(self.progress)
 
     def continued(self, number: int, done: Sequence[DoneTrial], settings: SessionSettings) -> None:
-        self.progress = SessionProgress(session=number, phase="starting", max_trials=settings.max_trials,
-                                        trial=len(done), costs=[d.cost for d in done if d.kind != "variance"],
-                                        policy_trials=sum(d.kind == "policy" for d in done))
+        self.progress = SessionProgress.resumed(number, "starting", settings.max_trials,
+                                                [(d.kind, d.cost) for d in done])
         self.changed(self.progress)
 
     def phase(self, number: int, phase: str, trial: int) -> None:
