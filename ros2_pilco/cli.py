@@ -175,6 +175,14 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    if args.learning:
+        from ros2_pilco import bench_learning
+
+        bad = [kv for kv in (args.set or []) if "=" not in kv]
+        if bad:
+            raise ValueError(f"--set wants KEY=VALUE, got {bad[0]!r}")
+        return bench_learning.run(args.scenario, seeds=args.seeds, first_seed=args.first_seed, trials=args.trials,
+                                  cold_cache=args.cold_cache, overrides=dict(kv.split("=", 1) for kv in args.set or []))
     from ros2_pilco import bench
 
     return bench.run(quick=args.quick)
@@ -356,9 +364,17 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", default="report.md", help="Markdown file (the HTML goes beside it)")
     sp.set_defaults(func=cmd_report)
 
-    sp = sub.add_parser("bench", help="print speed figures (rollout gradient, GP training, policy evaluation)",
-                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    sp = sub.add_parser("bench", help="print speed figures (rollout gradient, GP training, policy evaluation; "
+                        "--learning: whole learning runs)", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     sp.add_argument("--quick", action="store_true", help="fewer repetitions, skip n = 1000")
+    sp.add_argument("--learning", action="store_true",
+                    help="time seeded offline learning runs (stop when solved): success, time to solve, wall split")
+    sp.add_argument("--scenario", default="cartpole", help="--learning: the scenario to learn")
+    sp.add_argument("--seeds", type=int, default=5, help="--learning: how many seeded runs")
+    sp.add_argument("--first-seed", type=int, default=1, help="--learning: the first seed")
+    sp.add_argument("--trials", type=int, default=None, help="--learning: policy-trial budget (default: scenario's)")
+    sp.add_argument("--cold-cache", action="store_true", help="--learning: every run with an empty JAX compile cache")
+    sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="--learning: scenario overrides")
     sp.set_defaults(func=cmd_bench)
 
     from ros2_pilco.launcher import DEFAULT_NAMESPACE, DEFAULT_NODES, DEFAULT_SCENARIO, SIM_TIME_CHOICES

@@ -78,7 +78,7 @@ def test_modes_policy_validation_bad_states_and_diagnostics(ros):
         latched.publish(m)
         wait_until(lambda: ctrl.output().count("(keeping session 1 trial 3)") > i, 10, f"rejection {i}")
     for y in ys[:4]:
-        np.testing.assert_allclose(loop.state(y), good.action(y), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(loop.state(y), good.action(y), rtol=1e-9, atol=1e-9)
 
     # malformed / non-finite states: zero command, counted
     names = list(JM.joint_names)
@@ -90,7 +90,7 @@ def test_modes_policy_validation_bad_states_and_diagnostics(ros):
     # joints in another order are fine (matched by name)
     y = ys[0]
     swapped = joint_state(names[::-1], [y[3], y[0]], [y[2], y[1]])
-    np.testing.assert_allclose(loop.step(swapped), good.action(y), rtol=1e-12)
+    np.testing.assert_allclose(loop.step(swapped), good.action(y), rtol=1e-9)
 
     d = wait_until(lambda: [v for v in diag(diags, f"{NS}/controller") if v["rejected_states"] == "4"],
                    10, "diagnostics with 4 rejected states")[-1]

@@ -143,7 +143,8 @@ def test_a_recorder_killed_with_kill_9_leaves_a_readable_file(ros, tmp_path):
     from tests.ros.node_helpers import start_node
 
     plant = start_node(ros, "plant", params={"real_time_factor": 5.0})
-    states.wait_for(100, timeout=60)
+    wait_until(lambda: f"recording {NS}/joint_states " in rec.output(), 60, "recorder subscribed to the plant")
+    states.wait_for(len(states) + 100, timeout=60)
     received = {_stamp(m) for m in states.snapshot()}  # published >= 0.5 s before the kill below
     wait_until(lambda: len(states) >= len(received) + 30, 30, "one more flush period of samples")
     rec.kill()
