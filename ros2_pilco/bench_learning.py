@@ -88,6 +88,9 @@ def figures(records: list[dict[str, Any]], dt: float, wall: float, compile_s: di
         "policy_seconds": policy - compile_s["policy"], "compile_seconds": compiled,
         "other_seconds": wall - model - policy - compile_s["other"],
         "best_cost": min((r["total_cost"] for r in policy_trials), default=None),
+        "searches": [{k: r.get(k) for k in ("data_points", "policy_seconds", "policy_iterations", "policy_evaluations",
+                                            "policy_restarts",
+                                            "predicted_cost", "total_cost")} for r in policy_trials],
     }
 
 

@@ -552,3 +552,21 @@ def relearn_feedback(progress: Any) -> Relearn.Feedback:
     fb.eta_seconds = _finite_or_nan(progress.eta_seconds)
     fb.trial_costs = [float(c) for c in progress.costs]
     return fb
+
+
+def relearn_result(number: int, outcome: Any, progress: Any, *, cancelled: bool, message: str,
+                   tracking_sigma: float) -> Relearn.Result:
+    """Session ``number``'s end -> ros2_pilco_msgs/Relearn result (``outcome``: the runner's
+    Outcome, None when the session failed or was cancelled)."""
+    ok = outcome is not None and outcome.number == number
+    result = Relearn.Result(session=int(number), handover_trial=-1, sigma_hat=math.nan,
+                            tracking_sigma=float(tracking_sigma), trial_costs=[float(c) for c in progress.costs],
+                            message=str(message))
+    result.outcome = outcome.result if ok else ("cancelled" if cancelled else "failed")
+    if ok:
+        result.handed_over = outcome.result in ("solved", "out of trials")
+        result.handover_trial = -1 if outcome.handover_trial is None else int(outcome.handover_trial)
+        result.sigma_hat = math.nan if outcome.sigma_hat is None else float(outcome.sigma_hat)
+        result.tracking_sigma = float(outcome.tracking_sigma)
+    return result
+

@@ -163,29 +163,20 @@ class LearnerNode(Node):
         return GoalResponse.REJECT if busy else GoalResponse.ACCEPT
 
     def _execute(self, handle: Any) -> Relearn.Result:
-        result = Relearn.Result(session=self.session, handover_trial=-1, sigma_hat=math.nan,
-                                tracking_sigma=self.sigma_pi)
+        sigma = self.sigma_pi  # the tracking reference unless the session ends with another
         busy = self._begin(self._request(handle.request))
         if busy:
             handle.abort()
-            result.outcome, result.message = "failed", busy
-            return result
+            return Relearn.Result(session=self.session, outcome="failed", message=busy, handover_trial=-1,
+                                  sigma_hat=math.nan, tracking_sigma=sigma)
         number, worker = self.session, self.worker
         while worker is not None and worker.is_alive():
             if handle.is_cancel_requested:
                 self.cancel.set()
             handle.publish_feedback(conv.relearn_feedback(self.progress.progress))
             worker.join(0.25)
-        out, p = self.outcome, self.progress.progress
-        result.session, result.trial_costs = number, list(p.costs)
-        result.outcome = out.result if out is not None and out.number == number else \
-            ("cancelled" if self.cancelled == number else "failed")
-        if out is not None and out.number == number:
-            result.handed_over = out.result in ("solved", "out of trials")
-            result.handover_trial = -1 if out.handover_trial is None else int(out.handover_trial)
-            result.sigma_hat = math.nan if out.sigma_hat is None else float(out.sigma_hat)
-            result.tracking_sigma = float(out.tracking_sigma)
-        result.message = self.message
+        result = conv.relearn_result(number, self.outcome, self.progress.progress, cancelled=self.cancelled == number,
+                                     message=self.message, tracking_sigma=sigma)
         if result.outcome == "cancelled":
             handle.canceled()
         elif result.outcome == "failed":

@@ -76,6 +76,10 @@ learning:                     # Algorithm 3.1
   policy_iters: 150           # policy-optimisation iterations per learning iteration (toolbox: 150)
   policy_search_seconds: 0.0  # wall-time budget per policy search, the best policy so far kept
                               # (0.0: none); bounds how long an online plant waits for the learner
+  policy_flat_iters: 0        # > 0: a search ends once its predicted cost fell by at most
+  policy_flat_fraction: 0.001 # this fraction of itself over that many iterations (0: run policy_iters)
+  policy_pad_points: 100      # the search pads its model to a multiple of this many points (zero
+                              # weight, no effect on J): one compiled rollout per multiple
   policy_input_noise: model   # measurement noise on the controller's input in the rollout: model
                               # (the GP's sn^2/2, as the PILCO toolbox) or sigma_pi (sigma_eps,pi^2
                               # on every state: controller.noise_std, or sigma_hat after a variance trial)

@@ -182,6 +182,20 @@ def test_a_spent_wall_time_budget_ends_the_search_with_the_best_policy_so_far():
     assert ample.predicted_cost < spent.predicted_cost
 
 
+def test_a_search_that_stopped_improving_ends_at_the_flat_rule():
+    rng = np.random.default_rng(3)
+    scn, session, post = _cartpole_model(rng)
+    args = (post, scn.initial_state.mu0, scn.initial_state.sigma0, session.spec)
+    free = optimise_policy(session.policy.params, *args, max_iter=6)
+    # every iteration that lowers J by less than 99.9 % of it is "flat": the search ends after 2
+    flat = optimise_policy(session.policy.params, *args, max_iter=6, flat_iters=2, flat_fraction=0.999)
+    assert flat.iterations == 2 and "flat" in flat.message and free.iterations == 6
+    assert free.predicted_cost <= flat.predicted_cost < flat.initial_cost
+    # a search that keeps improving is not stopped: with fraction 0 only no progress at all is flat
+    strict = optimise_policy(session.policy.params, *args, max_iter=6, flat_iters=2, flat_fraction=0.0)
+    assert strict.iterations == 6 and strict.predicted_cost == free.predicted_cost
+
+
 def test_invalid_predictions_are_flagged_not_rewarded():
     from ros2_pilco.core.prediction.rollout import step_is_valid
 

@@ -344,6 +344,9 @@ class LearningSettings:
     gp_restarts: int = 2
     policy_iters: int = 100
     policy_search_seconds: float = 0.0  # wall-time budget per policy search, best policy kept; 0: none
+    policy_flat_iters: int = 0  # a search ends when its predicted cost fell by at most policy_flat_fraction
+    policy_flat_fraction: float = 0.001  # of itself over this many iterations; 0: it runs policy_iters
+    policy_pad_points: int = 100  # the search's model is padded to a multiple of this many points
     policy_input_noise: str = "model"  # noise on the controller's input in the rollout: model sn²/2 or sigma_pi²
     max_pseudo_inputs: int = 300
     pseudo_input_iters: int = 0  # FITC likelihood iterations moving the pseudo-inputs; 0: random subset
@@ -363,6 +366,9 @@ class LearningSettings:
         check(self.gp_restarts >= 0, "gp_restarts", "must be >= 0")
         check(math.isfinite(self.policy_search_seconds) and self.policy_search_seconds >= 0,
               "policy_search_seconds", "must be a finite number >= 0 (0: no budget)")
+        check(self.policy_flat_iters >= 0, "policy_flat_iters", "must be >= 0 (0: off)")
+        check(self.policy_pad_points >= 1, "policy_pad_points", "must be >= 1 (1: no padding)")
+        check(0 <= self.policy_flat_fraction < 1, "policy_flat_fraction", "must be in [0, 1)")
         check(self.policy_input_noise in POLICY_INPUT_NOISE, "policy_input_noise",
               f"must be one of {', '.join(POLICY_INPUT_NOISE)}")
         check(self.pseudo_input_iters >= 0, "pseudo_input_iters", "must be >= 0")

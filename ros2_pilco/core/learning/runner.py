@@ -227,6 +227,7 @@ def trial_record(scn: Scenario, spec: TrialSpec, trial: Trial, index: int, sigma
                            "solved": solved and spec.kind != "variance", "sigma_pi": float(sigma_pi), **trial.info}
     if search is not None:
         rec.update(predicted_cost=search["predicted_cost"], policy_iterations=search.get("iterations"),
+                   policy_evaluations=search.get("evaluations"),
                    policy_restarts=search.get("restarts", 0), policy_explored=search.get("explored", False),
                    policy_fresh_starts=search.get("fresh_starts", 0), policy_fresh=search.get("fresh", False))
     if training is not None:

@@ -394,7 +394,10 @@ class _Searches:
                                max_iter=scn.learning.policy_iters if iters is None else iters,
                                max_seconds=self.budget if seconds is None else seconds,
                                progress=self.progress, should_stop=self.should_stop,
-                               obs_var=policy_input_variance(scn, p.sigma_pi))
+                               obs_var=policy_input_variance(scn, p.sigma_pi),
+                               flat_iters=scn.learning.policy_flat_iters,
+                               flat_fraction=scn.learning.policy_flat_fraction,
+                               pad_step=scn.learning.policy_pad_points)
 
     def fresh(self, what: str, starts: int = 1) -> Any:
         """The search from a fresh controller (Eq. 4-1), or the best of ``starts`` screened

@@ -34,6 +34,10 @@ class _BudgetSpent(Exception):
     """Raised inside the objective when the search's wall-time budget is used up."""
 
 
+class _Flat(Exception):
+    """Raised after an iteration when the search stopped improving (``flat_iters``)."""
+
+
 @dataclass(frozen=True)
 class PolicySearchResult:
     policy: controllers.ControllerParams
@@ -147,7 +151,8 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
                     s0: np.ndarray, spec: RolloutSpec, *, max_iter: int = 150, max_seconds: float = 0.0,
                     progress: Callable[[SearchProgress], None] | None = None,
                     should_stop: Callable[[], None] | None = None,
-                    obs_var: np.ndarray | None = None) -> PolicySearchResult:
+                    obs_var: np.ndarray | None = None, flat_iters: int = 0,
+                    flat_fraction: float = 0.0, pad_step: int = PAD_STEP) -> PolicySearchResult:
     """Minimise J(ψ) from ``policy0`` (log length-scales kept in
     ``controllers.LOG_ELL_RANGE``); returns the best finite policy found.
 
@@ -160,6 +165,12 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
     raises aborts the search (a node shutting down must not wait for it).
     ``obs_var`` [D]: measurement-noise variance of the controller's input in the rollout
     (None: the model's sn²/2, ``rollout.propagate``).
+    ``flat_iters`` > 0 ends the search after an iteration when its lowest predicted cost fell
+    by at most ``flat_fraction`` of itself over the last ``flat_iters`` iterations: L-BFGS's
+    own tolerance (a relative change of ~1e-9 per iteration) lets a search that stopped
+    improving run its whole iteration budget.
+    ``pad_step``: the model's training points are padded up to a multiple of it
+    (:func:`padded`), one compiled rollout per multiple.
     """
     import jax.numpy as jnp
 
@@ -170,7 +181,7 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
     release_compiled_if_crowded()
     fg = value_and_grad_fn(policy0, spec)
     jlike = type(policy0)(*(jnp.asarray(a, dtype=float) for a in policy0))
-    jmodel = GPPosterior(*(None if a is None else jnp.asarray(a) for a in padded(model)))
+    jmodel = GPPosterior(*(None if a is None else jnp.asarray(a) for a in padded(model, pad_step)))
     jm0, js0 = jnp.asarray(m0, dtype=float), jnp.asarray(s0, dtype=float)
     jnoise = None if obs_var is None else jnp.asarray(obs_var, dtype=float)
     best = {"f": np.inf, "x": None}
@@ -196,11 +207,16 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
     f0, _ = fun(x0)
     clock["t0"] = time.perf_counter()
     it = {"k": 0}
+    bests = [best["f"]]  # the lowest predicted cost after each iteration (index 0: the start)
 
     def callback(xk: np.ndarray) -> None:
         it["k"] += 1
         if progress is not None:
             progress(SearchProgress(it["k"], int(max_iter), float(best["f"]), time.perf_counter() - start))
+        bests.append(best["f"])
+        if flat_iters > 0 and it["k"] >= flat_iters and \
+                bests[-1 - flat_iters] - best["f"] <= flat_fraction * abs(bests[-1 - flat_iters]):
+            raise _Flat
 
     # maxls 50 (scipy's default 20): along the first search direction of a GP-controller policy
     # (cart-pole relearning, sparse model, σ_ε,π = 0.04) J rose from 9.15 to 17.8 within a step of
@@ -212,6 +228,8 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
         iterations, message = int(res.nit), str(res.message)
     except _BudgetSpent:
         iterations, message = it["k"], f"wall-time budget of {max_seconds:g} s spent"
+    except _Flat:
+        iterations, message = it["k"], f"flat: J fell by <= {flat_fraction:g} of itself in {flat_iters} iterations"
     if best["x"] is None:
         raise PolicySearchError("policy search saw no finite expected return (model or policy ill-conditioned)")
     policy = controllers.unflatten(best["x"], policy0)
