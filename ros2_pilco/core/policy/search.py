@@ -147,6 +147,29 @@ class SearchProgress(NamedTuple):
         return self.seconds / self.iteration * max(0, self.max_iterations - self.iteration)
 
 
+class _Iterations:
+    """The search's per-iteration callback: progress reports and the flat rule
+    (:func:`optimise_policy`'s ``flat_iters``); ``best["f"]`` is the lowest cost so far."""
+
+    def __init__(self, best: dict, max_iter: int, start: float, progress: Callable[[SearchProgress], None] | None,
+                 flat_iters: int, flat_fraction: float) -> None:
+        self.best, self.max_iter, self.start, self.progress = best, max_iter, start, progress
+        self.flat_iters, self.flat_fraction = flat_iters, flat_fraction
+        self.k = 0
+        self.bests = [best["f"]]  # the lowest predicted cost after each iteration (index 0: the start)
+
+    def __call__(self, xk: np.ndarray) -> None:
+        self.k += 1
+        f = self.best["f"]
+        if self.progress is not None:
+            self.progress(SearchProgress(self.k, self.max_iter, float(f), time.perf_counter() - self.start))
+        self.bests.append(f)
+        if self.flat_iters > 0 and self.k >= self.flat_iters:
+            before = self.bests[-1 - self.flat_iters]
+            if before - f <= self.flat_fraction * abs(before):
+                raise _Flat
+
+
 def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m0: np.ndarray,
                     s0: np.ndarray, spec: RolloutSpec, *, max_iter: int = 150, max_seconds: float = 0.0,
                     progress: Callable[[SearchProgress], None] | None = None,
@@ -206,17 +229,7 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
     clock = {"t0": np.inf}
     f0, _ = fun(x0)
     clock["t0"] = time.perf_counter()
-    it = {"k": 0}
-    bests = [best["f"]]  # the lowest predicted cost after each iteration (index 0: the start)
-
-    def callback(xk: np.ndarray) -> None:
-        it["k"] += 1
-        if progress is not None:
-            progress(SearchProgress(it["k"], int(max_iter), float(best["f"]), time.perf_counter() - start))
-        bests.append(best["f"])
-        if flat_iters > 0 and it["k"] >= flat_iters and \
-                bests[-1 - flat_iters] - best["f"] <= flat_fraction * abs(bests[-1 - flat_iters]):
-            raise _Flat
+    callback = _Iterations(best, int(max_iter), start, progress, flat_iters, flat_fraction)
 
     # maxls 50 (scipy's default 20): along the first search direction of a GP-controller policy
     # (cart-pole relearning, sparse model, σ_ε,π = 0.04) J rose from 9.15 to 17.8 within a step of
@@ -227,9 +240,9 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
                        options={"maxiter": int(max_iter), "maxcor": 20, "maxls": 50})
         iterations, message = int(res.nit), str(res.message)
     except _BudgetSpent:
-        iterations, message = it["k"], f"wall-time budget of {max_seconds:g} s spent"
+        iterations, message = callback.k, f"wall-time budget of {max_seconds:g} s spent"
     except _Flat:
-        iterations, message = it["k"], f"flat: J fell by <= {flat_fraction:g} of itself in {flat_iters} iterations"
+        iterations, message = callback.k, f"flat: J fell by <= {flat_fraction:g} of itself in {flat_iters} iterations"
     if best["x"] is None:
         raise PolicySearchError("policy search saw no finite expected return (model or policy ill-conditioned)")
     policy = controllers.unflatten(best["x"], policy0)
