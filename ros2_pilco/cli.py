@@ -104,8 +104,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         raise ValueError(f"--set wants KEY=VALUE, got {bad[0]!r}")
     overrides = dict(kv.split("=", 1) for kv in (args.set or []))
     module = importlib.import_module(f"ros2_pilco.experiments.{STUDY_MODULES[args.name]}")
+    from ros2_pilco.terminal import UnitsDisplay
+
+    display = UnitsDisplay()  # a bar of units done with the time left, in a terminal
     kwargs = dict(quick=args.quick, seeds=tuple(args.seeds or (0,)), scenario=args.scenario, overrides=overrides,
-                  eval_trials=args.eval_trials, progress=lambda line: print(line, flush=True))
+                  eval_trials=args.eval_trials, progress=display)
     if args.relearn_sigmas:
         if args.name != "apilco-vs-pilco":
             raise SystemExit("--relearn-sigmas applies to apilco-vs-pilco only")
@@ -118,14 +121,14 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             kwargs[opt] = tuple(getattr(args, opt))
     from ros2_pilco.experiments.executor import make_executor
 
-    executor = make_executor(args.executor, jobs=args.jobs, ray_address=args.ray_address,
-                             progress=lambda line: print(line, flush=True))
+    executor = make_executor(args.executor, jobs=args.jobs, ray_address=args.ray_address, progress=display)
     try:
         kwargs["executor"] = executor
         s = (module.run(args.name, out, **kwargs) if STUDY_MODULES[args.name] == "noise_study"
              else module.run(out, **kwargs))
     finally:
         executor.close()
+        display.close()
     c = s["cache"]
     print(f"{args.name}: {c['computed']} units computed, {c['reused']} reused from earlier runs, "
           f"{c.get('by_other_drivers', 0)} by other drivers ({args.executor} executor), "
@@ -147,13 +150,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     n = len(sweep.points(grid)) * len(args.seeds)
     print(f"sweep of {args.scenario}: {n} learning runs ({len(sweep.points(grid))} settings x {len(args.seeds)} "
           f"seeds) on the {args.executor} executor, output in {out}", flush=True)
-    executor = make_executor(args.executor, jobs=args.jobs, ray_address=args.ray_address,
-                             progress=lambda line: print(line, flush=True))
+    from ros2_pilco.terminal import UnitsDisplay
+
+    display = UnitsDisplay()
+    executor = make_executor(args.executor, jobs=args.jobs, ray_address=args.ray_address, progress=display)
     try:
         s = sweep.run(args.scenario, out, grid, seeds=tuple(args.seeds), trials=args.trials, fixed=fixed,
-                      executor=executor, progress=lambda line: print(line, flush=True))
+                      executor=executor, progress=display)
     finally:
         executor.close()
+        display.close()
     c = s["cache"]
     print(f"sweep: {c['computed']} runs computed, {c['reused']} reused, {s['wall_seconds']:.0f} s -> "
           f"{out / 'sweep.csv'}, {out / 'sweep.png'}", flush=True)
@@ -372,7 +378,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--scenario", default="cartpole", help="--learning: the scenario to learn")
     sp.add_argument("--seeds", type=int, default=5, help="--learning: how many seeded runs")
     sp.add_argument("--first-seed", type=int, default=1, help="--learning: the first seed")
-    sp.add_argument("--trials", type=int, default=None, help="--learning: policy-trial budget (default: scenario's)")
+    sp.add_argument("--trials", type=int, default=None,
+                    help="--learning: policy-trial budget (None: the scenario's max_trials)")
     sp.add_argument("--cold-cache", action="store_true", help="--learning: every run with an empty JAX compile cache")
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="--learning: scenario overrides")
     sp.set_defaults(func=cmd_bench)

@@ -85,3 +85,38 @@ class ProgressDisplay:
         if self.bar is not None:
             self.bar.close()
             self.bar = None
+
+
+class UnitsDisplay:
+    """Progress of a study or sweep: called with a line (the executor's and the units' own),
+    and told ``units(done, total, seconds_left)`` after every finished unit. In a terminal the
+    lines scroll above a bar of units done with the time left; elsewhere only the lines go
+    out (they name the units done and the time left already)."""
+
+    def __init__(self, stream: IO[str] | None = None, tty: bool | None = None) -> None:
+        self.stream = stream or sys.stderr
+        self.tty = self.stream.isatty() if tty is None else tty
+        self.bar = None
+
+    def __call__(self, line: str) -> None:
+        if self.bar is not None:
+            self.bar.write(line, file=sys.stdout)
+        else:
+            print(line, flush=True)
+
+    def units(self, done: int, total: int, seconds_left: float) -> None:
+        if not self.tty:
+            return
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, file=self.stream, leave=False, dynamic_ncols=True, desc="units",
+                            bar_format="{desc} {n}/{total} |{bar}| {postfix}")
+        self.bar.total, self.bar.n = total, done
+        self.bar.set_postfix_str(f"ETA {duration(seconds_left)}", refresh=False)
+        self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None

@@ -396,16 +396,20 @@ class Results:
         return self.values[key]
 
 
-def _eta(durations: Mapping[str, list[float]], remaining: Iterable[Task], slots: int) -> str:
+def _seconds_left(durations: Mapping[str, list[float]], remaining: Iterable[Task], slots: int) -> float:
     """Time left: each remaining task at the mean run time of the finished tasks of its
-    function (a learned controller takes minutes, an evaluation seconds), over the workers."""
+    function (a learned controller takes minutes, an evaluation seconds), over the workers;
+    NaN before any finished."""
     done = [d for ds in durations.values() for d in ds]
     if not done:
-        return ""
+        return float("nan")
     overall = sum(done) / len(done)
-    left = sum(sum(durations[t.fn.__name__]) / len(durations[t.fn.__name__]) if durations.get(t.fn.__name__)
+    return sum(sum(durations[t.fn.__name__]) / len(durations[t.fn.__name__]) if durations.get(t.fn.__name__)
                else overall for t in remaining) / max(1, slots)
-    if left <= 0:
+
+
+def _eta(left: float) -> str:
+    if not left > 0:
         return ""
     return f", about {left / 60:.0f} min left" if left >= 90 else f", about {left:.0f} s left"
 
@@ -510,9 +514,12 @@ def run_tasks(tasks: Sequence[Task], out: Path, executor: Any = None, *, progres
                 durations.setdefault(t.fn.__name__, []).append(took)
                 done = len(values)
                 left = [by_key[k] for k in todo] + [by_key[k] for k, _, _ in running.values()]
+                seconds = _seconds_left(durations, left, executor.slots)
                 progress(f"[{executor.name}] {done}/{total} units done ({stats.reused} reused, "
                          f"{stats.elsewhere} by other drivers), {len(running)} running"
-                         f"{_eta(durations, left, executor.slots)}: {t.label or key}")
+                         f"{_eta(seconds)}: {t.label or key}")
+                if hasattr(progress, "units"):  # a progress display with a bar (ros2_pilco.terminal)
+                    progress.units(done, total, seconds)
     except BaseException:
         for key, claim, _ in running.values():
             claim.release()

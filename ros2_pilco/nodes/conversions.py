@@ -518,6 +518,15 @@ def diagnostic_values(status: DiagnosticStatus) -> dict[str, str]:
     return {kv.key: kv.value for kv in status.values}
 
 
+def policy_in_use(status: DiagnosticStatus) -> tuple[int, int] | None:
+    """(session, trial) of the policy a controller's diagnostics say it runs; None if they do not."""
+    v = diagnostic_values(status)
+    try:
+        return int(v["policy_session"]), int(v["policy_trial"])
+    except (KeyError, ValueError):
+        return None
+
+
 # ------------------------------------------------------------------ learner progress
 def _finite_or_nan(value: float) -> float:
     return float(value) if math.isfinite(value) else float("nan")

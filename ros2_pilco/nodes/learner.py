@@ -123,12 +123,8 @@ class LearnerNode(Node):
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
-            if st.name == self.world.controller_fqn:
-                v = conv.diagnostic_values(st)
-                try:
-                    self.acks["policy"] = (int(v["policy_session"]), int(v["policy_trial"]))
-                except (KeyError, ValueError):
-                    pass
+            if st.name == self.world.controller_fqn and (ack := conv.policy_in_use(st)) is not None:
+                self.acks["policy"] = ack
 
     # ================================================================ starting sessions
     def _request(self, goal: Any) -> SessionRequest:

@@ -6,7 +6,9 @@ session runs."""
 from __future__ import annotations
 
 import math
+import signal
 import sys
+import threading
 import time
 from types import SimpleNamespace
 
@@ -74,10 +76,14 @@ def main(*, sigma_pi: float = 0.0, warm_start_trials: int = 0, variance_trial: b
             return 1
         handle = sent.result()
         result = handle.get_result_async()
-        try:
-            while not result.done():
-                rclpy.spin_once(node, timeout_sec=0.1)
-        except KeyboardInterrupt:
+        # Ctrl-C sets a flag that the loop reads: a KeyboardInterrupt raised inside a library
+        # callback could be swallowed there. A second Ctrl-C (default handler) leaves at once.
+        interrupted = threading.Event()
+        signal.signal(signal.SIGINT, lambda *_: interrupted.set())
+        while not result.done() and not interrupted.is_set():
+            rclpy.spin_once(node, timeout_sec=0.1)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        if interrupted.is_set() and not result.done():
             display.line("cancelling the session (the policy at hand stays in operation) ...")
             cancelled = handle.cancel_goal_async()
             _spin_until(node, cancelled, timeout)

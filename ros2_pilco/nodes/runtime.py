@@ -101,9 +101,9 @@ def _force_exit(name: str, why: str) -> None:
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *, threads: int = 1) -> int:
     """Create the node, spin until Ctrl-C / SIGTERM, shut down cleanly, return the exit code.
 
-    SIGINT and SIGTERM are handled here, not by rclpy's handlers: in CI a node's rclpy.spin
-    once stayed in its wait after SIGINT (stack dump: main thread in
-    ``_wait_for_ready_callbacks``) until it was killed. The executor now spins in slices of
+    SIGINT and SIGTERM are handled here, not by rclpy's handlers: a node blocked in rclpy.spin
+    can stay in its wait (``_wait_for_ready_callbacks``) after SIGINT until it is killed. The
+    executor spins in slices of
     ``SPIN_SLICE`` s, so the Python handler runs within one slice and ends the loop; the
     node is closed and destroyed and 0 returned, so a supervisor sees a clean exit. A second
     signal exits at once (with a stack dump). ``kill -USR1 <pid>`` prints every thread's

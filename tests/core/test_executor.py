@@ -69,6 +69,35 @@ def test_units_are_files_with_their_key_and_a_dependency_runs_once(tmp_path):
     assert again.how == {k: "reused" for k in res.values} and set(res.how.values()) == {"computed"}
 
 
+def test_a_progress_display_is_told_the_units_done_and_the_time_left(tmp_path):
+    import io
+
+    from ros2_pilco.terminal import UnitsDisplay
+
+    class Display(UnitsDisplay):
+        def __init__(self):
+            super().__init__(io.StringIO(), tty=True)
+            self.told, self.lines = [], []
+
+        def __call__(self, line):
+            self.lines.append(line)
+
+        def units(self, done, total, seconds_left):
+            self.told.append((done, total, seconds_left))
+            super().units(done, total, seconds_left)
+
+    display = Display()
+    run_tasks(_tasks(), tmp_path / "out", progress=display)
+    assert [(d, t) for d, t, _ in display.told] == [(1, 4), (2, 4), (3, 4), (4, 4)]
+    assert all(s >= 0 for _, _, s in display.told) and display.told[-1][2] == 0.0
+    assert len(display.lines) == 4 and "4/4 units done" in display.lines[-1]
+    assert "4/4" in display.stream.getvalue() and "ETA 0s" in display.stream.getvalue()  # the bar
+    display.close()
+    quiet = UnitsDisplay(io.StringIO(), tty=False)  # not a terminal: the lines only, no bar
+    quiet.units(1, 4, 30.0)
+    assert quiet.bar is None and quiet.stream.getvalue() == ""
+
+
 def test_a_unit_claimed_by_another_driver_is_waited_for_not_computed(tmp_path):
     out = tmp_path / "out"
     store = UnitStore(out)
