@@ -31,6 +31,9 @@ from typing import Any
 COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration",
                   "/jax/core/compile/backend_compile_duration")
 PHASES = {"training_model": "model", "optimising_policy": "policy"}
+#: What a run lists of each policy search (from its trial record).
+SEARCH_FIELDS = ("data_points", "policy_seconds", "policy_iterations", "policy_evaluations", "policy_restarts",
+                 "predicted_cost", "total_cost")
 
 
 def run_seed(scenario: str, seed: int, trials: int | None, overrides: dict[str, Any]) -> dict[str, Any]:
@@ -88,9 +91,7 @@ def figures(records: list[dict[str, Any]], dt: float, wall: float, compile_s: di
         "policy_seconds": policy - compile_s["policy"], "compile_seconds": compiled,
         "other_seconds": wall - model - policy - compile_s["other"],
         "best_cost": min((r["total_cost"] for r in policy_trials), default=None),
-        "searches": [{k: r.get(k) for k in ("data_points", "policy_seconds", "policy_iterations", "policy_evaluations",
-                                            "policy_restarts",
-                                            "predicted_cost", "total_cost")} for r in policy_trials],
+        "searches": [{k: r.get(k) for k in SEARCH_FIELDS} for r in policy_trials],
     }
 
 

@@ -22,6 +22,14 @@ def _scenario(args: argparse.Namespace):
     return scn.with_overrides(overrides) if overrides else scn
 
 
+def _overrides(args: argparse.Namespace) -> dict[str, str]:
+    """``--set KEY=VALUE`` arguments as a dict (a clear error for one without ``=``)."""
+    bad = [kv for kv in (args.set or []) if "=" not in kv]
+    if bad:
+        raise ValueError(f"--set wants KEY=VALUE, got {bad[0]!r}")
+    return dict(kv.split("=", 1) for kv in (args.set or []))
+
+
 def _progress(max_trials: int):
     """A terminal progress display and the session hooks that feed it."""
     from ros2_pilco.core.learning.progress import ProgressHooks
@@ -99,10 +107,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     from ros2_pilco.experiments.executor import one_thread_per_worker
 
     one_thread_per_worker()  # before numpy loads: the same BLAS threading on every executor
-    bad = [kv for kv in (args.set or []) if "=" not in kv]
-    if bad:
-        raise ValueError(f"--set wants KEY=VALUE, got {bad[0]!r}")
-    overrides = dict(kv.split("=", 1) for kv in (args.set or []))
+    overrides = _overrides(args)
     module = importlib.import_module(f"ros2_pilco.experiments.{STUDY_MODULES[args.name]}")
     from ros2_pilco.terminal import UnitsDisplay
 
@@ -184,11 +189,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.learning:
         from ros2_pilco import bench_learning
 
-        bad = [kv for kv in (args.set or []) if "=" not in kv]
-        if bad:
-            raise ValueError(f"--set wants KEY=VALUE, got {bad[0]!r}")
         return bench_learning.run(args.scenario, seeds=args.seeds, first_seed=args.first_seed, trials=args.trials,
-                                  cold_cache=args.cold_cache, overrides=dict(kv.split("=", 1) for kv in args.set or []))
+                                  cold_cache=args.cold_cache, overrides=_overrides(args))
     from ros2_pilco import bench
 
     return bench.run(quick=args.quick)

@@ -30,7 +30,29 @@ def describe(progress: Any) -> str:
     return text + f", about {duration(p.eta_seconds)} left"
 
 
-class ProgressDisplay:
+class _BarDisplay:
+    """A tqdm bar on ``stream`` (stderr) once there is progress to show, with lines that stay
+    written above it; ``tty`` None: whether ``stream`` is a terminal."""
+
+    def __init__(self, stream: IO[str] | None = None, tty: bool | None = None) -> None:
+        self.stream = stream or sys.stderr
+        self.tty = self.stream.isatty() if tty is None else tty
+        self.bar = None
+
+    def line(self, text: str) -> None:
+        """A line that stays (a trial's result, a finished unit)."""
+        if self.bar is not None:
+            self.bar.write(text, file=sys.stdout)
+        else:
+            print(text, flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+class ProgressDisplay(_BarDisplay):
     """Shows :class:`~ros2_pilco.core.learning.progress.SessionProgress` updates and keeps
     other lines (a trial's result) above the bar. ``tty`` None: whether ``stream`` is one.
     Where it is not, a plain line goes out when a policy search starts and every
@@ -38,19 +60,10 @@ class ProgressDisplay:
     no other line tells of the trials)."""
 
     def __init__(self, stream: IO[str] | None = None, tty: bool | None = None, phases: bool = False) -> None:
-        self.stream = stream or sys.stderr
-        self.tty = self.stream.isatty() if tty is None else tty
+        super().__init__(stream, tty)
         self.phases = phases
-        self.bar = None
         self._phase = ""
         self._last_plain = 0.0
-
-    def line(self, text: str) -> None:
-        """A line that stays (a trial's result)."""
-        if self.bar is not None:
-            self.bar.write(text, file=sys.stdout)
-        else:
-            print(text, flush=True)
 
     def update(self, progress: Any) -> None:
         if self.tty:
@@ -81,28 +94,15 @@ class ProgressDisplay:
         self.bar.set_postfix_str(post + f", ETA {duration(progress.eta_seconds)}", refresh=False)
         self.bar.refresh()
 
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-            self.bar = None
 
-
-class UnitsDisplay:
+class UnitsDisplay(_BarDisplay):
     """Progress of a study or sweep: called with a line (the executor's and the units' own),
     and told ``units(done, total, seconds_left)`` after every finished unit. In a terminal the
     lines scroll above a bar of units done with the time left; elsewhere only the lines go
     out (they name the units done and the time left already)."""
 
-    def __init__(self, stream: IO[str] | None = None, tty: bool | None = None) -> None:
-        self.stream = stream or sys.stderr
-        self.tty = self.stream.isatty() if tty is None else tty
-        self.bar = None
-
     def __call__(self, line: str) -> None:
-        if self.bar is not None:
-            self.bar.write(line, file=sys.stdout)
-        else:
-            print(line, flush=True)
+        self.line(line)
 
     def units(self, done: int, total: int, seconds_left: float) -> None:
         if not self.tty:
@@ -115,8 +115,3 @@ class UnitsDisplay:
         self.bar.total, self.bar.n = total, done
         self.bar.set_postfix_str(f"ETA {duration(seconds_left)}", refresh=False)
         self.bar.refresh()
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-            self.bar = None

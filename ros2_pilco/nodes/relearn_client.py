@@ -77,12 +77,12 @@ def main(*, sigma_pi: float = 0.0, warm_start_trials: int = 0, variance_trial: b
         handle = sent.result()
         result = handle.get_result_async()
         # Ctrl-C sets a flag that the loop reads: a KeyboardInterrupt raised inside a library
-        # callback could be swallowed there. A second Ctrl-C (default handler) leaves at once.
+        # callback could be swallowed there. A second Ctrl-C (the handler before) leaves at once.
         interrupted = threading.Event()
-        signal.signal(signal.SIGINT, lambda *_: interrupted.set())
+        before = signal.signal(signal.SIGINT, lambda *_: interrupted.set())
         while not result.done() and not interrupted.is_set():
             rclpy.spin_once(node, timeout_sec=0.1)
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGINT, before)
         if interrupted.is_set() and not result.done():
             display.line("cancelling the session (the policy at hand stays in operation) ...")
             cancelled = handle.cancel_goal_async()
