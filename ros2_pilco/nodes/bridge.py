@@ -44,6 +44,12 @@ Diagnostics on ``/diagnostics``: counters, reset state, and the latency the brid
 ``latency_sample_ms_*`` (a sample's time t_k -> the sample published, which includes waiting
 for the robot's next state) and ``latency_state_ms_*`` (the robot state measured -> published
 as a sample; includes the driver's own period and transport).
+
+One thread runs every callback (a single-threaded executor): rclpy's multi-threaded executor
+spins its Python wait loop while a callback runs in its pool, and the GIL it holds starved the
+robot-state callbacks for up to a second, so states were lost and samples left out. A reset
+is a coroutine instead: it waits by handing the thread back to the executor (``_turn``), so
+robot states, ticks and commands keep flowing while the robot homes or the operator works.
 """
 
 from __future__ import annotations
@@ -80,10 +86,19 @@ RESET_MODES = ("routine", "operator")
 STOP_ACTIONS = ("zero", "hold")
 MAX_CATCH_UP = 10  # samples a late timer callback still takes (older ones are left out: a gap)
 CLOCK_MISMATCH_NS = 1_000_000_000  # a robot stamp further than this from the node's clock is refused
+PROMPT_PERIOD = 30.0  # s: the operator's prompt is logged again this often while a reset waits
 
 
 class ResetFailed(Exception):
     """A reset that could not start a new episode; the text says why."""
+
+
+class _Turn:
+    """Awaitable that gives the executor's thread back once: the coroutine resumes at the
+    executor's next wake-up (a robot state, a tick, or its spin slice)."""
+
+    def __await__(self):
+        yield
 
 
 @dataclass
@@ -158,7 +173,6 @@ class BridgeNode(Node):
         else:
             self.settler = None
 
-        self.lock = threading.Lock()
         self.robot = History(maxlen=4096)  # RobotSample by node-clock time of measurement (robot.stamp_source)
         self.sent = History(maxlen=256)  # commands sent to the robot by node-clock time
         self.t0_ns = self.get_clock().now().nanoseconds
@@ -187,6 +201,8 @@ class BridgeNode(Node):
         self.lat_sample: deque = deque(maxlen=2000)  # sample time t_k -> sample published
         self.lat_state: deque = deque(maxlen=2000)  # robot state measured -> published as a sample
 
+        # A coroutine callback holds its group until it returns: the reset (and the homing client
+        # it awaits) is in a group of its own, so the robot side never waits for it.
         io, srv = MutuallyExclusiveCallbackGroup(), ReentrantCallbackGroup()
         self.pub_state = self.create_publisher(JointState, "joint_states", conv.RECORD_QOS)
         self.pub_index = self.create_publisher(UInt64MultiArray, "plant/sample_index", conv.SENSOR_QOS)
@@ -259,11 +275,10 @@ class BridgeNode(Node):
                                       throttle_duration_sec=2.0)
             return
         u, clamped = self.limit.clamp(u)
-        with self.lock:  # a reset starting now sends its stop command after this one, never before
-            if self.reset_state != "idle" or self.stale:
-                self.counts["dropped_commands"] += 1  # a reset owns the robot, or its state is unknown
-                return
-            self._send(u)
+        if self.reset_state != "idle" or self.stale:
+            self.counts["dropped_commands"] += 1  # a reset owns the robot, or its state is unknown
+            return
+        self._send(u)
         self.counts["commands_forwarded"] += 1
         if clamped:
             self.counts["clamped_commands"] += 1
@@ -319,10 +334,9 @@ class BridgeNode(Node):
         if state in ("idle", "starting"):  # no samples while a reset owns the robot
             self._publish_sample(k, t, held[0], s)
             if state == "starting":
-                with self.lock:  # the controller's answer to this first sample is forwarded
-                    self.started_sample = (self.episode, k, s.state)
-                    self.reset_state = "idle"
-                    self.last_cmd_wall = time.monotonic()  # the command timeout counts from here
+                self.started_sample = (self.episode, k, s.state)
+                self.reset_state = "idle"  # the controller's answer to this first sample is forwarded
+                self.last_cmd_wall = time.monotonic()  # the command timeout counts from here
                 self.started.set()
         return True
 
@@ -365,13 +379,13 @@ class BridgeNode(Node):
         self._stop_commanding("command timeout")
 
     # ---------------------------------------------------------------- reset
-    def _on_reset(self, request: ResetEpisode.Request, response: ResetEpisode.Response) -> ResetEpisode.Response:
-        with self.lock:
-            if self.reset_state != "idle":
-                response.success = False
-                response.message = f"a reset is already in progress ({self.reset_state})"
-                return response
-            self.reset_state = "stopping"
+    async def _on_reset(self, request: ResetEpisode.Request,
+                        response: ResetEpisode.Response) -> ResetEpisode.Response:
+        if self.reset_state != "idle":
+            response.success = False
+            response.message = f"a reset is already in progress ({self.reset_state})"
+            return response
+        self.reset_state = "stopping"
         self.in_reset.set()
         v = self.params.values
         why = f" ({request.reason})" if request.reason else ""
@@ -382,13 +396,13 @@ class BridgeNode(Node):
         try:
             self._stop_commanding("reset")
             if v["reset.mode"] == "routine":
-                self._homing(deadline)
+                await self._homing(deadline)
             else:
-                self._wait_for_operator(deadline)
+                await self._wait_for_operator(deadline)
             self.started.clear()
             self.episode_start = True
             self.reset_state = "starting"
-            if not self._wait(self.started.is_set, min(deadline, time.monotonic() + 10 * self.scn.dt + 5.0)):
+            if not await self._wait(self.started.is_set, min(deadline, time.monotonic() + 10 * self.scn.dt + 5.0)):
                 raise ResetFailed(f"no fresh robot state to start the episode with ({self.last_error})")
             episode, k, y0 = self.started_sample  # type: ignore[misc]
             i0 = self.scn.initial_state
@@ -405,30 +419,30 @@ class BridgeNode(Node):
             response.success, response.message = False, str(e)
             self.episode_start = True  # whatever the robot did, the stream does not continue the old episode
         finally:
-            with self.lock:
-                if self.reset_state != "idle":  # a failed reset: the stream resumes (as a new episode)
-                    self.last_cmd_wall = time.monotonic()
-                    self.reset_state = "idle"
+            if self.reset_state != "idle":  # a failed reset: the stream resumes (as a new episode)
+                self.last_cmd_wall = time.monotonic()
+                self.reset_state = "idle"
             self.in_reset.clear()
         return response
 
-    def _wait(self, done, deadline: float) -> bool:
+    async def _wait(self, done, deadline: float) -> bool:
+        """Let the executor run until ``done()``; False at ``deadline`` (monotonic s)."""
         while not done():
             if self.closing.is_set():
                 raise ResetFailed("the bridge is shutting down")
             if time.monotonic() > deadline:
                 return False
-            time.sleep(0.005)
+            await _Turn()
         return True
 
-    def _homing(self, deadline: float) -> None:
+    async def _homing(self, deadline: float) -> None:
         assert self.homing is not None and self.settler is not None
         self.reset_state = "homing"
         name = self.homing.srv_name
-        if not self._wait(self.homing.service_is_ready, min(deadline, time.monotonic() + 10.0)):
+        if not await self._wait(self.homing.service_is_ready, min(deadline, time.monotonic() + 10.0)):
             raise ResetFailed(f"homing service {name} is not available")
         future = self.homing.call_async(Trigger.Request())
-        if not self._wait(future.done, deadline):
+        if not await self._wait(future.done, deadline):
             raise ResetFailed(f"homing service {name} did not answer within reset.timeout")
         answer = future.result()
         if answer is None or not answer.success:
@@ -436,13 +450,13 @@ class BridgeNode(Node):
         self.get_logger().info(f"homing: {answer.message or 'done'}; waiting until the state settles")
         self.settler.clear()
         self.reset_state = "settling"
-        if not self._wait(lambda: self.settler.settled, deadline):  # type: ignore[union-attr]
+        if not await self._wait(lambda: self.settler.settled, deadline):  # type: ignore[union-attr]
             spread = self.settler.spread()
             raise ResetFailed(f"the state did not settle within reset.timeout (largest change over "
                               f"{self.params.values['reset.settle_time']:g} s: {np.round(spread, 4).tolist()}, "
                               f"tolerance {list(self.settler.tolerance)})")
 
-    def _wait_for_operator(self, deadline: float) -> None:
+    async def _wait_for_operator(self, deadline: float) -> None:
         self.confirmed.clear()
         self.reset_state = "waiting_for_operator"
         i0 = self.scn.initial_state
@@ -451,15 +465,10 @@ class BridgeNode(Node):
                   f"confirm: ros2-pilco confirm-reset --namespace {self.get_namespace()} (or call "
                   f"{self.get_fully_qualified_name()}/confirm_reset)")
         self.get_logger().warning(prompt)
-        last = time.monotonic()
-        while not self.confirmed.wait(0.05):
-            if self.closing.is_set():
-                raise ResetFailed("the bridge is shutting down")
+        while not await self._wait(self.confirmed.is_set, min(deadline, time.monotonic() + PROMPT_PERIOD)):
             if time.monotonic() > deadline:
                 raise ResetFailed("the operator did not confirm within reset.timeout")
-            if time.monotonic() - last > 30.0:
-                self.get_logger().warning(prompt)
-                last = time.monotonic()
+            self.get_logger().warning(prompt)
         self.get_logger().info("reset confirmed by the operator")
 
     def _on_confirm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
@@ -473,11 +482,12 @@ class BridgeNode(Node):
         return response
 
     def close(self) -> None:
-        """End a reset in progress (answered as failed) before the node goes (called by run_node)."""
+        """A reset in progress ends, answered as failed, in the executor's next turns (run_node
+        spins while :meth:`draining`)."""
         self.closing.set()
-        deadline = time.monotonic() + 2.0
-        while self.in_reset.is_set() and time.monotonic() < deadline:
-            time.sleep(0.01)
+
+    def draining(self) -> bool:
+        return self.in_reset.is_set()
 
     # ---------------------------------------------------------------- reporting
     def _publish_diagnostics(self) -> None:
@@ -500,7 +510,7 @@ class BridgeNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(BridgeNode, sys.argv if args is None else args, threads=4)
+    return run_node(BridgeNode, sys.argv if args is None else args)
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from typing import Callable, Sequence
 
 import rclpy
@@ -26,6 +27,7 @@ from ros2_pilco.nodes.params import ParameterError
 # context shut down, executor threads joined by the interpreter) before it leaves anyway.
 EXIT_GRACE = 10.0
 SPIN_SLICE = 0.1  # s: longest wait of the executor before the stop flag is checked again
+DRAIN_GRACE = 2.0  # s: the executor still runs after close while the node says it is draining
 
 
 def steady_timer(node: Node, period: float, callback: Callable[[], None],
@@ -114,6 +116,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *, 
     if hasattr(signal, "SIGUSR1"):
         faulthandler.register(signal.SIGUSR1, all_threads=True)
     node = None
+    executor = None
     name = "node"
     stop = threading.Event()
 
@@ -150,6 +153,15 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *, 
             close = getattr(node, "close", None)
             if callable(close):
                 close()
+            # work the node ends after close in its own callbacks (the bridge answers a reset in
+            # progress as failed) gets the executor for up to DRAIN_GRACE s
+            draining = getattr(node, "draining", None)
+            until = time.monotonic() + DRAIN_GRACE
+            while executor is not None and callable(draining) and draining() and time.monotonic() < until:
+                try:
+                    executor.spin_once(timeout_sec=SPIN_SLICE)
+                except Exception:  # the context may be gone already (an external shutdown)
+                    break
         watchdog = threading.Timer(EXIT_GRACE, _force_exit, args=(name, f"shutdown still not finished "
                                                                           f"{EXIT_GRACE:g} s after the node closed"))
         watchdog.daemon = True

@@ -68,11 +68,13 @@ def test_bridge_contract_limit_stale_state_command_timeout_and_routine_reset(ros
     scn_path = axis_scenario(tmp_path)
     load_scenario(scn_path)  # the scenario is valid
     robot = ros.start("robot", python_module="tests.ros.robot_sim")
-    robot_states = ros.subscribe(JointState, ROBOT_STATE_TOPIC, conv.ROBOT_STATE_QOS)
+    # reliable and deep: the test must see every state the robot sent, not a best-effort subset
+    robot_states = ros.subscribe(JointState, ROBOT_STATE_TOPIC, conv.RECORD_QOS)
     robot_cmds = ros.subscribe(Float64MultiArray, ROBOT_COMMAND_TOPIC, conv.ROBOT_COMMAND_QOS)
     states = ros.subscribe(JointState, f"{NS}/joint_states", conv.SENSOR_QOS)
     index = ros.subscribe(UInt64MultiArray, f"{NS}/plant/sample_index", conv.SENSOR_QOS)
     diags = ros.subscribe(DiagnosticArray, "/diagnostics", conv.STATUS_QOS)
+    robot_states.wait_for(1, timeout=30)  # matched with the robot before the bridge takes its first state
     bridge = start_node(ros, "bridge", params=bridge_params(scn_path, command_timeout=0.5, diagnostics_period=0.2))
     probe = ProbeController(ros, [3.0, -2.0, 1e6, 0.5, -1e6])
     wait_until(lambda: ros.node.count_subscribers(f"{NS}/effort_command") >= 1, 30, "the bridge's subscription")
@@ -90,8 +92,12 @@ def test_bridge_contract_limit_stale_state_command_timeout_and_routine_reset(ros
     idx = {int(m.data[2]): int(m.data[0]) for m in index.snapshot()}
     assert all(idx[s] == s // DT_NS for s in stamps if s in idx)
     # each sample is a state the robot measured (the newest before the tick), noise and all
-    measured = {round(m.position[list(m.name).index("linear_axis")], 12) for m in robot_states.snapshot()}
-    assert all(round(m.position[0], 12) in measured for m in msgs)
+    def unmeasured():
+        measured = {round(m.position[list(m.name).index("linear_axis")], 12) for m in robot_states.snapshot()}
+        return [m.position[0] for m in msgs if round(m.position[0], 12) not in measured]
+
+    # the robot's newest state may still be on its way to the test when the sample arrives
+    wait_until(lambda: not unmeasured(), 5, "every sample among the robot's states")
     # effort = the command applied over the step that ended at the sample, clamped: the answer
     # to the sample before, blended with the one before it for the time it took to arrive (a
     # few ms; on a loaded machine more, and an answer later than the next sample counts there)
@@ -230,8 +236,20 @@ def test_operator_reset_waits_for_a_person_and_the_learner_shows_it(ros, tmp_pat
     again = ros.start("confirm2", "ros2-pilco", "confirm-reset")
     wait_until(lambda: not again.alive(), 60, "confirm-reset")
     assert again.stop() == 1 and "no reset is waiting for confirmation (reset state: idle)" in again.output()
-    for p in (learner, ctrl, bridge, robot):
+    for p in (learner, ctrl):
         assert p.stop() == 0, p.output()
+
+    # Ctrl-C while a reset waits for the operator: the caller gets a failed answer, the bridge exits 0
+    answer: dict = {}
+    caller = threading.Thread(target=lambda: answer.update(reply=ros.call(
+        ResetEpisode, f"{NS}/plant/reset", ResetEpisode.Request(reason="interrupted"), timeout=30)))
+    caller.start()
+    wait_until(lambda: "reset (interrupted): operator" in bridge.output(), 10, "the interrupted reset")
+    assert bridge.stop() == 0, bridge.output()
+    caller.join(30)
+    reply = answer["reply"]
+    assert not reply.success and reply.message == "the bridge is shutting down", reply
+    assert robot.stop() == 0, robot.output()
 
 
 def test_a_robot_that_is_not_the_projects_plant_learns_its_task_through_the_bridge(ros, tmp_path):
