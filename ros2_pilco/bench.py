@@ -44,7 +44,7 @@ def _cartpole_data(n: int, rng: np.random.Generator, controller: str = "rbf", ba
     return scn, session, X, Y
 
 
-def bench_rollout(n: int, repeat: int, controller: str = "rbf", basis: int = 10) -> None:
+def bench_rollout(n: int, repeat: int, controller: str = "rbf", basis: int = 10, candidates: int = 1) -> None:
     import jax.numpy as jnp
 
     from ros2_pilco.core.gp.model import GPHyper, posterior
@@ -67,9 +67,34 @@ def bench_rollout(n: int, repeat: int, controller: str = "rbf", basis: int = 10)
     best = _best_of(lambda: fg(*args)[1].block_until_ready(), repeat)
     reference = n == 300 and (controller, basis) == ("rbf", 10)
     _emit({"bench": "rollout_value_grad", "n": n, "horizon": scn.horizon, "controller": controller, "basis": basis,
-           "seconds": best, "compile_seconds": compile_s, "target_seconds": 0.3 if reference else None},
+           "seconds": best, "compile_seconds": compile_s, "target_seconds": 0.15 if reference else None},
           f"rollout value+grad  n={n:4d} H={scn.horizon} {controller.upper()}-{basis}: {best:.3f} s "
-          f"(compile {compile_s:.1f} s){'  target <= 0.3 s' if reference else ''}")
+          f"(compile {compile_s:.1f} s){'  target <= 0.15 s' if reference else ''}")
+    if candidates > 1:
+        _bench_candidates(fg, args, candidates, best, repeat, n, controller, basis)
+
+
+def _bench_candidates(fg, args, k: int, one_s: float, repeat: int, n: int, controller: str, basis: int) -> None:
+    """K controllers' value+grad as one ``jax.vmap`` call, against K times one call.
+
+    The policy search could run its fresh starts and restarts this way; the figure says whether
+    batching pays on this machine (target: K = 4 in at most 2x the time of one).
+    """
+    import jax
+
+    vec = args[0]
+    vecs = vec[None] * (1.0 + 0.01 * jax.random.normal(jax.random.PRNGKey(0), (k, vec.shape[0])))
+    batched = jax.jit(jax.vmap(fg, in_axes=(0, None, None, None, None)))
+    t0 = time.perf_counter()
+    batched(vecs, *args[1:])[1].block_until_ready()
+    compile_s = time.perf_counter() - t0
+    best = _best_of(lambda: batched(vecs, *args[1:])[1].block_until_ready(), repeat)
+    ratio = best / one_s
+    _emit({"bench": "rollout_value_grad_candidates", "n": n, "candidates": k, "controller": controller,
+           "basis": basis, "seconds": best, "ratio_to_one": ratio, "compile_seconds": compile_s,
+           "target_ratio": 2.0},
+          f"rollout value+grad  n={n:4d} {controller.upper()}-{basis}, {k} candidates in one vmap: {best:.3f} s "
+          f"= x{ratio:.2f} one (compile {compile_s:.1f} s)  target <= x2")
 
 
 def bench_gp_training(n: int, repeat: int, max_iter: int) -> None:
@@ -109,7 +134,7 @@ def run(quick: bool = False) -> int:
     repeat = 2 if quick else 5
     bench_policy_action(repeat)
     for n in (100, 300):
-        bench_rollout(n, repeat)
+        bench_rollout(n, repeat, candidates=4)
     bench_rollout(300, repeat, "gp", 100)  # the cart-pole scenario's default controller
     for n in ((300,) if quick else (300, 1000)):
         bench_gp_training(n, 1 if quick else 2, max_iter=50 if quick else 100)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -178,41 +176,3 @@ def test_bad_inputs_raise():
     with pytest.raises(ValueError, match="iK is None"):
         gp_moments(post._replace(iK=None), m, s)
     assert gp_moments(post._replace(iK=None), m, s, model_variance=False).cov.shape == (3, 3)
-
-
-@pytest.mark.slow
-def test_rollout_value_and_grad_time():
-    """40 chained moment-matching steps, n=300, E=4, Din=6 (4 states + 2 linear actions)."""
-    rng = np.random.default_rng(6)
-    n, e, f_dim = 300, 4, 2
-    d = e + f_dim
-    X = rng.normal(size=(n, d))
-    A = 0.01 * rng.normal(size=(e, n, n))
-    fields = (X, 0.1 * rng.normal(size=(e, n)), np.einsum("eij,ekj->eik", A, A),
-              np.full((e, d), 0.5), np.full(e, -1.0), np.full(e, -3.0))
-    post = GPPosterior(*(jnp.asarray(a) for a in fields))
-
-    def rollout(W, post, m0, s0):
-        def step(carry, _):
-            m, s = carry
-            u_m, u_s, cxu = W @ m, W @ s @ W.T, s @ W.T  # linear policy, Eqs. (3-34)..(3-41)
-            mt = jnp.concatenate([m, u_m])
-            st = jnp.block([[s, cxu], [cxu.T, u_s]])
-            g = gp_moments(post, mt, st)
-            c = (st @ g.io)[:e]
-            m2, s2 = m + g.mean, s + g.cov + c + c.T  # Eq. (3-9)
-            return (m2, s2), jnp.sum(m2**2) + jnp.trace(s2)
-
-        return jnp.sum(jax.lax.scan(step, (m0, s0), None, length=40)[1])
-
-    vg = jax.jit(jax.value_and_grad(rollout))
-    args = (jnp.asarray(0.1 * rng.normal(size=(f_dim, e))), post, jnp.zeros(e), 0.01 * jnp.eye(e))
-    jax.block_until_ready(vg(*args))
-    times = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        jax.block_until_ready(vg(*args))
-        times.append(time.perf_counter() - t0)
-    print(f"40-step rollout value+grad (n=300, E=4, Din=6): min {min(times):.3f} s, "
-          f"median {np.median(times):.3f} s")
-    assert min(times) < 2.0  # target <= 0.3 s on an idle machine; generous bound for a shared CI host
