@@ -225,14 +225,16 @@ class LocalExecutor:
 
 class ProcessExecutor:
     """``jobs`` spawned worker processes (one BLAS thread each); a pool whose worker died is
-    replaced and its tasks reported lost."""
+    replaced and its unfinished tasks reported lost (:class:`WorkerLost`), whether the death
+    shows in a result or in the next submit."""
 
     name = "processes"
 
     def __init__(self, jobs: int) -> None:
         self.slots = jobs
         self._pool = None
-        self._futures: dict[Any, Any] = {}
+        self._futures: dict[Any, Any] = {}  # pending future -> the pool it runs in
+        self._lost: list[tuple[Any, Any, BaseException | None]] = []  # outcomes for the next wait
 
     def _ensure(self):
         if self._pool is None:
@@ -244,34 +246,57 @@ class ProcessExecutor:
         return self._pool
 
     def submit(self, task: Task, deps: Mapping[str, Any]) -> Any:
+        from concurrent.futures.process import BrokenProcessPool
+
         names = tuple(deps)
-        fut = self._ensure().submit(execute, task.fn, task.args, dict(task.kwargs), task.progress, names,
-                                    *(deps[n] for n in names))
-        self._futures[fut] = fut
+        call = (execute, task.fn, task.args, dict(task.kwargs), task.progress, names, *(deps[n] for n in names))
+        try:
+            fut = self._ensure().submit(*call)
+        except BrokenProcessPool:  # a worker died since the last wait: a new pool takes the task
+            self._lost.extend(self._retire(self._pool))
+            fut = self._ensure().submit(*call)
+        self._futures[fut] = self._pool
         return fut
+
+    @staticmethod
+    def _outcome(fut: Any) -> tuple[Any, Any, BaseException | None]:
+        from concurrent.futures.process import BrokenProcessPool
+
+        exc = fut.exception()
+        if isinstance(exc, BrokenProcessPool):
+            return fut, None, WorkerLost(f"worker process died: {exc}")
+        return fut, None if exc else fut.result(), exc
+
+    def _retire(self, pool: Any) -> list[tuple[Any, Any, BaseException | None]]:
+        """Outcomes of every task of the broken ``pool``: a finished one keeps its result, the
+        others are lost. The next submit starts a new pool."""
+        out = []
+        for fut in [f for f, p in self._futures.items() if p is pool]:
+            del self._futures[fut]
+            done = fut.done() and not fut.cancelled()
+            out.append(self._outcome(fut) if done else (fut, None, WorkerLost("worker pool broken")))
+        pool.shutdown(wait=False, cancel_futures=True)
+        if self._pool is pool:
+            self._pool = None
+        return out
 
     def wait(self, timeout: float | None) -> list[tuple[Any, Any, BaseException | None]]:
         from concurrent.futures import FIRST_COMPLETED
         from concurrent.futures import wait as fwait
-        from concurrent.futures.process import BrokenProcessPool
 
+        out, self._lost = self._lost, []
         if not self._futures:
-            return []
-        done, _ = fwait(list(self._futures), timeout=timeout, return_when=FIRST_COMPLETED)
-        out, broken = [], False
+            return out
+        done, _ = fwait(list(self._futures), timeout=0 if out else timeout, return_when=FIRST_COMPLETED)
+        broken = set()
         for fut in done:
-            del self._futures[fut]
-            exc = fut.exception()
-            if isinstance(exc, BrokenProcessPool):
-                broken = True
-                exc = WorkerLost(f"worker process died: {exc}")
-            out.append((fut, None if exc else fut.result(), exc))
-        if broken:  # every task still in the broken pool is lost too; start a new pool
-            for fut in list(self._futures):
-                out.append((fut, None, WorkerLost("worker pool broken")))
-            self._futures.clear()
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = None
+            pool = self._futures.pop(fut)
+            outcome = self._outcome(fut)
+            if isinstance(outcome[2], WorkerLost):
+                broken.add(pool)
+            out.append(outcome)
+        for pool in broken:  # every task still in a broken pool is lost too
+            out.extend(self._retire(pool))
         return out
 
     def close(self) -> None:

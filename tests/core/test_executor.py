@@ -16,6 +16,7 @@ from ros2_pilco.experiments.executor import (
     ProcessExecutor,
     Task,
     UnitStore,
+    WorkerLost,
     ci95,
     import_legacy_cache,
     make_executor,
@@ -140,6 +141,24 @@ def test_process_workers_give_the_local_results_and_a_lost_worker_is_rerun(tmp_p
     assert {k: res[k] for k in local.values} == local.values
     assert res["dies"]["value"] == 7 and res["dies"]["pid"] != os.getpid() and res["slow"] == 1
     assert res.stats.retried >= 1 and any("running it again" in s for s in lines)
+
+
+def test_a_worker_death_seen_first_by_submit_loses_only_the_tasks_in_the_dead_pool(tmp_path):
+    ex = ProcessExecutor(1)
+    try:
+        died = ex.submit(Task("dies", die_once, (str(tmp_path / "marker"), 7)), {})
+        deadline = time.monotonic() + 60
+        while not died.done():  # the pool knows it is broken; nothing has asked it for results yet
+            assert time.monotonic() < deadline, "the worker's death was not noticed"
+            time.sleep(0.05)
+        after = ex.submit(Task("add/1", add, (1,)), {"base": base_value(4)})  # a new pool takes it
+        outcomes = {}
+        while len(outcomes) < 2 and time.monotonic() < deadline:
+            outcomes.update({handle: (value, exc) for handle, value, exc in ex.wait(5.0)})
+    finally:
+        ex.close()
+    assert isinstance(outcomes[died][1], WorkerLost)
+    assert outcomes[after][1] is None and outcomes[after][0]["sum"] == 4.0
 
 
 def test_legacy_whole_file_cache_is_imported_as_unit_files(tmp_path):
