@@ -32,8 +32,8 @@ COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/j
                   "/jax/core/compile/backend_compile_duration")
 PHASES = {"training_model": "model", "optimising_policy": "policy"}
 #: What a run lists of each policy search (from its trial record).
-SEARCH_FIELDS = ("data_points", "policy_seconds", "policy_iterations", "policy_evaluations", "policy_restarts",
-                 "predicted_cost", "total_cost")
+SEARCH_FIELDS = ("data_points", "policy_seconds", "policy_iterations", "policy_evaluations", "policy_searches",
+                 "policy_restarts", "predicted_cost", "total_cost")
 
 
 def run_seed(scenario: str, seed: int, trials: int | None, overrides: dict[str, Any]) -> dict[str, Any]:

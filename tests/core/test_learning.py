@@ -120,14 +120,16 @@ def test_a_relearned_policy_must_pass_its_confirmation_trials():
     assert judge_relearned(run, old, 0) == Verdict(True, 9.0, True) and kinds == ["policy"]
 
 
-def test_a_policy_search_predicting_near_maximal_cost_restarts_from_fresh_controllers(caplog):
+def test_a_policy_search_predicting_near_maximal_cost_restarts_from_fresh_controllers(caplog, monkeypatch):
     """learning.restart_above / policy_restarts: the search is run again from fresh controllers
-    (Eq. 4-1) when its result predicts more than restart_above * H, and the best result is kept."""
+    (Eq. 4-1) when its result predicts more than restart_above * H, and the best result is kept;
+    the step's seconds, iterations and evaluations are those of all its searches."""
     import logging
     import re
 
     from ros2_pilco.core.config.scenario import load_scenario
     from ros2_pilco.core.learning.session import PilcoSession
+    from ros2_pilco.core.policy import search
     from ros2_pilco.core.sim.system import SimulatedSystem, collect_random
 
     scn = load_scenario("second_order").with_overrides({"learning.policy_iters": 3, "learning.gp_train_iters": 20,
@@ -139,13 +141,21 @@ def test_a_policy_search_predicting_near_maximal_cost_restarts_from_fresh_contro
     plain = session.optimise_policy()
     assert plain["restarts"] == 0  # 3 iterations already predict far below the maximum
     assert plain["predicted_cost"] < 0.95 * scn.horizon
+    assert plain["searches"] == 1
     session.scenario = scn.with_overrides({"learning.restart_above": 1e-9, "learning.policy_restarts": 2})
     session.policy = start
+    ran = []
+    real = search.optimise_policy
+    monkeypatch.setattr(search, "optimise_policy", lambda *a, **k: ran.append(real(*a, **k)) or ran[-1])
     with caplog.at_level(logging.INFO, logger="ros2_pilco.core.learning.session"):
         again = session.optimise_policy()
     fresh = [float(v) for v in re.findall(r"from a fresh controller: ([-\d.]+)", caplog.text)]
     assert again["restarts"] == 2 and len(fresh) == 2
     assert again["predicted_cost"] == pytest.approx(min([plain["predicted_cost"], *fresh]), abs=1e-3)
+    assert len(ran) == again["searches"] == 3
+    assert again["evaluations"] == sum(r.evaluations for r in ran) > max(r.evaluations for r in ran)
+    assert again["iterations"] == sum(r.iterations for r in ran)
+    assert again["seconds"] == pytest.approx(sum(r.seconds for r in ran))
 
 
 def _session_with_trial_costs(scn, costs, solved=()):
@@ -284,7 +294,7 @@ def test_a_stall_above_the_explore_fraction_runs_the_fresh_controllers_result(ca
     assert not session.trials[-1]["fresh"]  # consumed by the one trial that ran it
 
 
-def test_a_stall_screens_several_fresh_controllers_and_runs_the_rest_from_the_lowest(caplog):
+def test_a_stall_screens_several_fresh_controllers_and_runs_the_rest_from_the_lowest(caplog, monkeypatch):
     """learning.stall_fresh_starts / stall_screen_iters: on a stall each of that many fresh
     controllers runs the screening iterations; the one predicting least runs the rest of
     policy_iters, and that result then competes with the continued search as a single one does."""
@@ -292,21 +302,29 @@ def test_a_stall_screens_several_fresh_controllers_and_runs_the_rest_from_the_lo
     import re
 
     from ros2_pilco.core.config.scenario import load_scenario
+    from ros2_pilco.core.policy import search
 
     scn = load_scenario("second_order").with_overrides({
         "learning.policy_iters": 4, "learning.gp_train_iters": 20, "learning.gp_restarts": 0,
         "learning.stall_explore_above": 1.0, "learning.stall_fresh_starts": 3, "learning.stall_screen_iters": 1})
     session = _stalled_session_with_a_model(scn)
     caplog.clear()
+    ran = []
+    real = search.optimise_policy
+    monkeypatch.setattr(search, "optimise_policy", lambda *a, **k: ran.append(real(*a, **k)) or ran[-1])
     with caplog.at_level(logging.INFO, logger="ros2_pilco.core.learning.session"):
         res = session.optimise_policy()
+    monkeypatch.undo()
     screened = [float(v) for v in re.findall(r"fresh controller \d of 3 after 1 iterations: predicted cost ([-\d.]+)",
                                              caplog.text)]
     assert len(screened) == 3, caplog.text
     continued, fresh = map(float, re.search(r"predicted cost ([-\d.]+); restart 1 from a fresh controller: "
                                             r"([-\d.]+)", caplog.text).groups())
     assert fresh <= min(screened) + 1e-3  # the rest of the iterations only lowered the screened best
-    assert res["restarts"] == 1
+    assert res["restarts"] == 1 and res["searches"] == 2  # the continued search and the screened one
+    assert len(ran) == 5  # continued; three screens; the rest of the lowest
+    assert res["iterations"] == sum(r.iterations for r in ran)
+    assert res["evaluations"] == sum(r.evaluations for r in ran)
     assert res["predicted_cost"] == pytest.approx(min(continued, fresh), abs=1e-3)
     assert res["fresh"] == (fresh < continued)
     # a search that is no stall restart (here: none at all) screens nothing

@@ -218,7 +218,8 @@ class Cancelled(Exception):
 def trial_record(scn: Scenario, spec: TrialSpec, trial: Trial, index: int, sigma_pi: float, data_points: int,
                  search: dict[str, Any] | None = None, training: dict[str, Any] | None = None) -> dict[str, Any]:
     """The record of one trial: kind, data points, learning seconds, total cost and success
-    (on the true states where known), σ_ε,π, and for a policy trial what its search found."""
+    (on the true states where known), σ_ε,π, and for a policy trial what its search found (the
+    seconds, iterations and evaluations of every search it ran: restarts and fresh starts too)."""
     states = trial.truth if trial.truth is not None else trial.observations
     cost, solved = score_trial(scn, states)
     rec: dict[str, Any] = {"trial": index, "kind": spec.kind, "steps": int(np.shape(trial.actions)[0]),
@@ -227,7 +228,7 @@ def trial_record(scn: Scenario, spec: TrialSpec, trial: Trial, index: int, sigma
                            "solved": solved and spec.kind != "variance", "sigma_pi": float(sigma_pi), **trial.info}
     if search is not None:
         rec.update(predicted_cost=search["predicted_cost"], policy_iterations=search.get("iterations"),
-                   policy_evaluations=search.get("evaluations"),
+                   policy_evaluations=search.get("evaluations"), policy_searches=search.get("searches", 1),
                    policy_restarts=search.get("restarts", 0), policy_explored=search.get("explored", False),
                    policy_fresh_starts=search.get("fresh_starts", 0), policy_fresh=search.get("fresh", False))
     if training is not None:
@@ -421,8 +422,9 @@ class SessionRunner:
                                     max_seconds=self.settings.policy_search_seconds, relearning=relearning)
         n = pilco.dataset.num_trials
         if res.get("ok"):
-            log.info("policy search: %s iterations, %s evaluations, %.1f s, predicted cost %.3f -> %.3f (%s)",
-                     res["iterations"], res["evaluations"], res["seconds"], res["initial_cost"],
+            many = f" in {res['searches']} searches" if res.get("searches", 1) > 1 else ""
+            log.info("policy search: %s iterations, %s evaluations%s, %.1f s, predicted cost %.3f -> %.3f (%s)",
+                     res["iterations"], res["evaluations"], many, res["seconds"], res["initial_cost"],
                      res["predicted_cost"], res["message"])
         self.hooks.policy(s.number, f"after{n:03d}", pilco.policy, {"after_trials": n, **res})
         return res

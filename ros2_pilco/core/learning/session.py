@@ -244,30 +244,33 @@ class PilcoSession:
         except PolicySearchError as exc:
             log.error("policy search failed, keeping the previous policy: %s", exc)
             return {"seconds": 0.0, "predicted_cost": float("nan"), "ok": False, "message": str(exc)}
-        seconds, fresh = res.seconds, False
+        ran, fresh = [res], False  # every search of this step: its seconds, iterations, evaluations add up
         starts = self.relearn_fresh_starts(relearning)
         for k in range(starts):
             alt = searches.fresh("relearning search from a fresh controller")
             if alt is None:
                 break
-            seconds += alt.seconds
+            ran.append(alt)
             log.info("policy search: relearning, fresh controller %d of %d: predicted cost %.3f (best so far %.3f, "
                      "%s)", k + 1, starts, alt.predicted_cost, res.predicted_cost,
                      "fresh" if fresh else "from the policy at hand")
             if alt.predicted_cost < res.predicted_cost:
                 res, fresh = alt, True
-        res, fresh, extra, restarts, explored = self._restart(searches, res, fresh)
+        res, fresh, restarts, explored = self._restart(searches, res, fresh, ran)
         self.policy = Policy(res.policy, self.layout, self.policy.u_max, self.policy.sigma_pi)
         self._fresh_policy = fresh
-        return {"seconds": seconds + extra, "predicted_cost": res.predicted_cost, "initial_cost": res.initial_cost,
-                "iterations": res.iterations, "evaluations": res.evaluations, "ok": True, "message": res.message,
-                "restarts": restarts, "explored": explored, "fresh": fresh, "fresh_starts": starts}
+        return {"seconds": sum(r.seconds for r in ran), "predicted_cost": res.predicted_cost,
+                "initial_cost": res.initial_cost, "iterations": sum(r.iterations for r in ran),
+                "evaluations": sum(r.evaluations for r in ran), "searches": len(ran), "ok": True,
+                "message": res.message, "restarts": restarts, "explored": explored, "fresh": fresh,
+                "fresh_starts": starts}
 
-    def _restart(self, searches: _Searches, res: Any, fresh: bool) -> tuple[Any, bool, float, int, bool]:
+    def _restart(self, searches: _Searches, res: Any, fresh: bool, ran: list) -> tuple[Any, bool, int, bool]:
         """Restarts from fresh controllers (:meth:`_restart_reason`), and on a stall the
-        exploration (:meth:`explore_on_stall`): (result, fresh, their seconds, restarts, explored)."""
+        exploration (:meth:`explore_on_stall`): (result, fresh, restarts, explored); every search
+        run is appended to ``ran``."""
         ls = self.scenario.learning
-        seconds, restarts, explored = 0.0, 0, False
+        restarts, explored = 0, False
         stalled = self.stalled()
         explore = stalled and self.explore_on_stall()
         while restarts < ls.policy_restarts:
@@ -279,7 +282,7 @@ class PilcoSession:
             alt = searches.fresh("restart of the policy search", ls.stall_fresh_starts if on_stall else 1)
             if alt is None:
                 break
-            seconds += alt.seconds
+            ran.append(alt)
             log.info("policy search: %s; predicted cost %.3f; restart %d from a fresh controller: %.3f",
                      why, res.predicted_cost, restarts, alt.predicted_cost)
             if alt.predicted_cost < res.predicted_cost:
@@ -291,13 +294,13 @@ class PilcoSession:
                          "with the fresh controller (predicted %.3f, the continued one %.3f)",
                          ls.stall_explore_above, alt.predicted_cost, res.predicted_cost)
                 res, explored, fresh = alt, True, True
-        return res, fresh, seconds, restarts, explored
+        return res, fresh, restarts, explored
 
     def _screened_fresh_search(self, search, starts: int, budget: float):
         """The best of ``starts`` searches from fresh controllers (Eq. 4-1): each runs
         ``learning.stall_screen_iters`` iterations, the one predicting least the rest of
-        ``policy_iters``; its ``seconds`` are those of all of them, and together they keep to
-        the one wall-time ``budget`` of a search (0: none).
+        ``policy_iters``; its seconds, iterations and evaluations are those of all of them, and
+        together they keep to the one wall-time ``budget`` of a search (0: none).
 
         What ends a stall is a fresh controller whose search finds a lower basin on the model
         the stalled trials built (two stalled RBF-10 seeds: one restart each, predicting 27.6 and
@@ -318,7 +321,7 @@ class PilcoSession:
         best = min(tried, key=lambda r: r.predicted_cost)
         rest = search(best.policy, ls.policy_iters - ls.stall_screen_iters, left())
         return dataclasses.replace(rest, initial_cost=best.initial_cost,
-                                   iterations=best.iterations + rest.iterations,
+                                   iterations=sum(r.iterations for r in tried) + rest.iterations,
                                    evaluations=sum(r.evaluations for r in tried) + rest.evaluations,
                                    seconds=sum(r.seconds for r in tried) + rest.seconds)
 
