@@ -222,11 +222,14 @@ def test_a_variance_trial_at_unchanged_noise_is_a_false_alarm_and_a_real_change_
     status.wait_for(1, timeout=120, where=lambda m: m.session == 3 and m.phase == "warm_start_trial")
     third = status.wait_for(1, timeout=240, where=lambda m: m.phase == "operating" and m.session == 3)[-1]
     assert abs(third.sigma_pi - 0.04) < 0.15 * 0.04, third.sigma_pi
-    searches = re.findall(r"policy search: (\d+) iterations, (\d+) evaluations, [\d.]+ s, predicted cost "
-                          r"[\d.]+ -> [\d.]+ \((.*)\)", learner.output())
+    searches = re.findall(r"policy search: (\d+) iterations, (\d+) evaluations(?: in (\d+) searches)?, [\d.]+ s, "
+                          r"predicted cost [\d.]+ -> [\d.]+ \((.*)\)", learner.output())
     assert len(searches) == 2, searches  # session 1, then session 3
-    assert int(searches[0][0]) >= 1 and "budget" not in searches[0][2]
-    assert searches[1] == ("0", "1", "wall-time budget of 1e-09 s spent"), searches
+    assert int(searches[0][0]) >= 1 and "budget" not in searches[0][3]
+    # every search of the relearning step (fresh starts too) spent its budget at its first evaluation
+    iterations, evaluations, many, message = searches[1]
+    assert (iterations, message) == ("0", "wall-time budget of 1e-09 s spent"), searches
+    assert int(evaluations) == int(many or 1), searches
     assert learner.stop() == 0 and ctrl.stop() == 0
 
 
