@@ -28,6 +28,7 @@ from ros2_pilco.nodes.params import ParameterError
 EXIT_GRACE = 10.0
 SPIN_SLICE = 0.1  # s: longest wait of the executor before the stop flag is checked again
 DRAIN_GRACE = 2.0  # s: the executor still runs after close while the node says it is draining
+ACK_GRACE = 1.0  # s, in all: at exit, reliable publishers wait for their subscribers' acknowledgements
 
 
 def steady_timer(node: Node, period: float, callback: Callable[[], None],
@@ -100,6 +101,23 @@ def _force_exit(name: str, why: str) -> None:
     os._exit(0)
 
 
+def _flush_reliable(node: Node, seconds: float) -> None:
+    """Wait, at most ``seconds`` in all, until every reliable publisher's messages are
+    acknowledged: a sample published just before Ctrl-C and lost on its first send is resent
+    before the node's DDS writer goes, so a recorder or learner still gets it."""
+    from rclpy.duration import Duration
+
+    until = time.monotonic() + seconds
+    for pub in list(node.publishers):
+        left = until - time.monotonic()
+        if left <= 0:
+            return
+        try:
+            pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+        except Exception:  # the context may be gone already (an external shutdown)
+            return
+
+
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *, threads: int = 1) -> int:
     """Create the node, spin until Ctrl-C / SIGTERM, shut down cleanly, return the exit code.
 
@@ -162,6 +180,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *, 
                     executor.spin_once(timeout_sec=SPIN_SLICE)
                 except Exception:  # the context may be gone already (an external shutdown)
                     break
+            _flush_reliable(node, ACK_GRACE)
         watchdog = threading.Timer(EXIT_GRACE, _force_exit, args=(name, f"shutdown still not finished "
                                                                           f"{EXIT_GRACE:g} s after the node closed"))
         watchdog.daemon = True
