@@ -46,8 +46,8 @@ for the robot's next state) and ``latency_state_ms_*`` (the robot state measured
 as a sample; includes the driver's own period and transport).
 
 One thread runs every callback (a single-threaded executor): rclpy's multi-threaded executor
-spins its Python wait loop while a callback runs in its pool, and the GIL it holds starved the
-robot-state callbacks for up to a second, so states were lost and samples left out. A reset
+spins its Python wait loop while a callback runs in its pool, and the GIL it holds can starve
+the robot-state callbacks for up to a second, which loses states and leaves samples out. A reset
 is a coroutine instead: it waits by handing the thread back to the executor (``_turn``), so
 robot states, ticks and commands keep flowing while the robot homes or the operator works.
 """

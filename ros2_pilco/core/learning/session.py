@@ -244,7 +244,9 @@ class PilcoSession:
         except PolicySearchError as exc:
             log.error("policy search failed, keeping the previous policy: %s", exc)
             return {"seconds": 0.0, "predicted_cost": float("nan"), "ok": False, "message": str(exc)}
-        ran, fresh = [res], False  # every search of this step: its seconds, iterations, evaluations add up
+        # every search of this step (a stall's screened fresh start is one): seconds, iterations and
+        # evaluations add up
+        ran, fresh = [res], False
         starts = self.relearn_fresh_starts(relearning)
         for k in range(starts):
             alt = searches.fresh("relearning search from a fresh controller")
