@@ -268,3 +268,49 @@ def test_report_gives_each_quantity_across_seeds_with_a_t_interval(tmp_path):
     assert best == "σ_ε,π = 0.01 (3 of 3 seeds)"
     one, _ = across_seeds(OURS["noise-variance"]["best controller at the largest σ"], dict(s, results=rows(0.01, per)))
     assert one == "—"  # one controller: nothing to choose between
+
+
+def test_report_pools_the_seeds_of_one_study_kept_in_separate_directories(tmp_path):
+    """Seeds 1-3 in one directory and seed 4 in another, same study settings: one row over four
+    seeds. A run with other study parameters, or one that repeats a seed, stays a row of its own."""
+    from scipy import stats
+
+    from ros2_pilco.experiments.report import build_blocks
+
+    quantity = "reference trials at N(0, 0.01²), σ_ε,π = 0.01 controller"
+    settings = {"horizon": 40, "learning": {"max_trials": 10}}
+    params = {"eval_trials": 50, "grid": [0.01]}
+
+    def summary(seeds, means, **extra):
+        s = {"experiment": "noise-variance", "scenario": "cartpole", "quick": False, "seeds": seeds,
+             "parameters": dict(params), "settings": settings, "results": [],
+             "reference": {"mean": float(np.mean(means)), "solved_fraction": 1.0,
+                           "per_seed": [{"seed": k, "mean": m, "solved_fraction": 1.0} for k, m in zip(seeds, means)]}}
+        s.update(extra)
+        return s
+
+    def write(name, s):
+        d = tmp_path / name
+        d.mkdir()
+        (d / "noise-variance.json").write_text(json.dumps(s))
+        return d
+
+    a = write("a", summary([1, 2, 3], [7.0, 8.0, 9.5]))
+    # seed 4, run later by a release that records one more setting (with the old default)
+    b = write("b", summary([4], [6.5], settings={**settings, "learning": {"max_trials": 10, "policy_pad_points": 100}}))
+    other = write("c", summary([5], [30.0], parameters={**params, "eval_trials": 10}))
+    again = write("d", summary([3], [9.5]))
+
+    def rows(*dirs):
+        table = next(b for b in build_blocks(list(dirs), tmp_path) if b[0] == "table")
+        return [r for r in table[2] if r[1] == quantity]
+
+    (row,) = rows(a, b)
+    vals = [7.0, 8.0, 9.5, 6.5]
+    half = stats.t.ppf(0.975, 3) * np.std(vals, ddof=1) / 2
+    assert row[2] == f"{np.mean(vals):.4g} ± {half:.2g} (n = 4)" and row[3] == "7, 8, 9.5, 6.5"
+    assert str(a) in row[5] and str(b) in row[5] and "seeds 1–3" in row[5] and "seeds 4" in row[5]
+    got = rows(a, b, other, again)
+    assert len(got) == 3  # c: other evaluation settings; d: seed 3 again
+    assert [r[2] for r in got[1:]] == ["30", "9.5"]
+    assert row in got
