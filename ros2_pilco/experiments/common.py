@@ -147,10 +147,26 @@ class Learned:
 LEARNING_PROCEDURE = 2  # in the key of every learned controller: bump when learning itself changes
 
 
+# Settings added with a default that reproduces what was computed before they existed: they
+# enter the keys of stored results only when set to something else, so results computed
+# before (and every result at the default) stay valid.
+NEUTRAL_DEFAULTS: dict[tuple[str, str], Any] = {("learning", "policy_optimizer"): "lbfgsb"}
+
+
+def hashed_settings(scn: Scenario, drop: tuple[str, ...] = ("description",)) -> dict[str, Any]:
+    """The scenario's settings as they enter the key of a stored result: without the sections
+    in ``drop`` and without the :data:`NEUTRAL_DEFAULTS` that hold their default."""
+    out = {k: v for k, v in scn.to_dict().items() if k not in drop}
+    for (section, key), default in NEUTRAL_DEFAULTS.items():
+        if isinstance(out.get(section), dict) and out[section].get(key) == default:
+            out[section] = {k: v for k, v in out[section].items() if k != key}
+    return out
+
+
 def learning_settings(scn: Scenario) -> dict[str, Any]:
     """The scenario settings a learning run depends on: all but the A-PILCO section (used only
-    after learning) and the free-text description."""
-    return {k: v for k, v in scn.to_dict().items() if k not in ("apilco", "description")}
+    after learning) and the free-text description (:func:`hashed_settings`)."""
+    return hashed_settings(scn, ("apilco", "description"))
 
 
 def controller_tag(label: str, scn: Scenario, seed: int) -> str:

@@ -24,6 +24,7 @@ from ros2_pilco.experiments.common import (
     QUICK_LEARNING,
     Progress,
     digest,
+    hashed_settings,
     learn,
     scenario_with,
     seed_summary,
@@ -84,7 +85,8 @@ def _run_one(case: Case, controller: str, seed: int, quick: bool, overrides: dic
     best = min(pol, key=lambda r: r["total_cost"])
     t = trajs[best["trial"]]
     progress(f"[{tag}] best trial {best['trial']}: total cost {best['total_cost']:.3f}")
-    return {"case": case.name, "controller": controller, "seed": seed, "settings_digest": digest(scn.to_dict()),
+    return {"case": case.name, "controller": controller, "seed": seed,
+            "settings_digest": digest(hashed_settings(scn, ())),
             "state_names": list(scn.plant.state_names), "dt": scn.dt, "horizon": scn.horizon,
             "costs": [r["total_cost"] for r in records], "kinds": [r["kind"] for r in records],
             "solved": [bool(r["solved"]) for r in records], "predicted": [r.get("predicted_cost") for r in records],

@@ -18,7 +18,7 @@ from typing import Any, Sequence
 
 from ros2_pilco.core.config.scenario import Scenario, load_scenario
 from ros2_pilco.core.config.strict import parse_cli
-from ros2_pilco.experiments.common import Progress, digest, summary_header, write_csv, write_json
+from ros2_pilco.experiments.common import Progress, digest, hashed_settings, summary_header, write_csv, write_json
 from ros2_pilco.experiments.executor import Task, ci95, run_tasks
 
 NAME = "sweep"
@@ -93,7 +93,7 @@ def run(scenario: str, out: Path, grid: dict[str, list[Any]], *, seeds: Sequence
     scns = [base.with_overrides(p) for p in grid_points]  # every point validated before any work
     tasks, keys = [], {}
     for i, (p, scn) in enumerate(zip(grid_points, scns)):
-        settings = {k: v for k, v in scn.to_dict().items() if k != "description"}
+        settings = hashed_settings(scn)
         for seed in seeds:
             key = keys[(i, seed)] = f"{NAME}/{scn.name}/{digest([settings, seed, trials])}/seed{seed}"
             tasks.append(Task(key, learning_run, (scn, seed, trials), progress=True, label=f"{_label(p)}, seed {seed}"))

@@ -74,6 +74,8 @@ learning:                     # Algorithm 3.1
   gp_train_iters: 300         # evidence-maximisation iterations per GP restart
   gp_restarts: 2              # extra random restarts of the GP hyper-parameters
   policy_iters: 150           # policy-optimisation iterations per learning iteration (toolbox: 150)
+  policy_optimizer: lbfgsb    # L-BFGS-B, log length-scales bounded to [0.01, 100]; or minimize: the
+                              # PILCO toolbox's BFGS (policy_iters line searches, unbounded)
   policy_search_seconds: 0.0  # wall-time budget per policy search, the best policy so far kept
                               # (0.0: none); bounds how long an online plant waits for the learner
   policy_flat_iters: 0        # > 0: a search ends once its predicted cost fell by at most

@@ -2,10 +2,10 @@
 # a GP controller with ten basis functions (congp, nc = 10), dt 0.1 s, H = 40 (T = 4 s), one
 # random trial (J = 1), 15 policy trials (N = 15), 150 policy-search iterations (opt.length),
 # sigma 0.01 on every state, x0 ~ N(0, 0.1^2 I), u_max 10 N, cost width 0.25, controller
-# length-scales 1 / 0.7 and sigma_eps,pi 0.01 (policy.p.hyp). Everything else is the cartpole
-# scenario's, which differs from the toolbox only in its 100 basis functions. What the toolbox
-# does otherwise: its optimiser (conjugate gradients with line searches of at most 30
-# evaluations, against L-BFGS-B with log-length-scale bounds here), no restarts or stall rules.
+# length-scales 1 / 0.7 and sigma_eps,pi 0.01 (policy.p.hyp), and the toolbox's optimiser:
+# minimize.m's BFGS (no opt.method is set, so fewer than 1000 parameters get BFGS) with
+# Wolfe-Powell line searches of at most 30 evaluations (opt.MFEPLS), unbounded, 150 line
+# searches; no restarts or stall rules. Everything else is the cartpole scenario's.
 extends: cartpole
 name: cartpole_toolbox
 description: >-
@@ -16,5 +16,6 @@ controller:
   num_basis: 10
 
 learning:
+  policy_optimizer: minimize  # the toolbox's BFGS (ros2_pilco/core/policy/minimize.py)
   policy_restarts: 0          # the toolbox neither restarts a search ...
   stall_trials: 0             # ... nor handles a stall

@@ -166,6 +166,22 @@ def test_rollout_costs_are_in_unit_interval_and_policy_search_descends():
     assert again == pytest.approx(res.predicted_cost, rel=1e-9)
 
 
+def test_the_toolbox_optimiser_descends_and_counts_line_searches():
+    """``optimizer="minimize"``: the toolbox's BFGS descends, runs max_iter line searches and
+    keeps the policy whose cost it reports."""
+    rng = np.random.default_rng(3)
+    scn, session, post = _cartpole_model(rng)
+    args = (post, scn.initial_state.mu0, scn.initial_state.sigma0, session.spec)
+    seen = []
+    res = optimise_policy(session.policy.params, *args, max_iter=6, optimizer="minimize", progress=seen.append)
+    assert res.iterations == 6 and res.message == "6 line searches" and [p.iteration for p in seen] == list(range(1, 7))
+    assert res.evaluations > res.iterations and res.predicted_cost < res.initial_cost - 1e-3
+    again = float(expected_return(res.policy, post, *args[1:]))
+    assert again == pytest.approx(res.predicted_cost, rel=1e-9)
+    with pytest.raises(ValueError, match="unknown policy optimizer"):
+        optimise_policy(session.policy.params, *args, max_iter=1, optimizer="cg")
+
+
 def test_a_spent_wall_time_budget_ends_the_search_with_the_best_policy_so_far():
     rng = np.random.default_rng(3)
     scn, session, post = _cartpole_model(rng)

@@ -237,6 +237,22 @@ def test_learned_controllers_are_keyed_by_learning_settings_only():
     assert digest(learning_settings(other)) != digest(learning_settings(scn))
 
 
+def test_a_setting_at_its_neutral_default_leaves_the_keys_of_stored_results_as_they_were():
+    """learning.policy_optimizer: lbfgsb is what every result computed before the setting existed
+    ran, so it is left out of the keys; minimize enters them."""
+    from ros2_pilco.core.config.scenario import load_scenario
+    from ros2_pilco.experiments.common import controller_tag, hashed_settings, learning_settings
+
+    scn = load_scenario("cartpole")
+    toolbox = scn.with_overrides({"learning.policy_optimizer": "minimize"})
+    before = scn.to_dict()
+    del before["learning"]["policy_optimizer"]  # the settings as a release without it recorded them
+    assert learning_settings(scn) == {k: v for k, v in before.items() if k not in ("apilco", "description")}
+    assert hashed_settings(scn) == {k: v for k, v in before.items() if k != "description"}
+    assert learning_settings(toolbox)["learning"]["policy_optimizer"] == "minimize"
+    assert controller_tag("gp", toolbox, 1) != controller_tag("gp", scn, 1)
+
+
 def test_report_gives_each_quantity_across_seeds_with_a_t_interval(tmp_path):
     """A two-controller, three-seed noise-variance summary (made by hand): the report computes
     each quantity per seed and shows the mean with the 95 % t-interval across seeds."""

@@ -331,6 +331,7 @@ class NoiseSettings:
 
 
 POLICY_INPUT_NOISE = ("model", "sigma_pi")
+POLICY_OPTIMIZERS = ("lbfgsb", "minimize")  # scipy's L-BFGS-B, bounded; the PILCO toolbox's minimize.m BFGS
 
 
 @dataclass(frozen=True)
@@ -348,6 +349,7 @@ class LearningSettings:
     policy_flat_fraction: float = 0.001  # of itself over this many iterations; 0: it runs policy_iters
     policy_pad_points: int = 100  # the search's model is padded to a multiple of this many points
     policy_input_noise: str = "model"  # noise on the controller's input in the rollout: model sn²/2 or sigma_pi²
+    policy_optimizer: str = "lbfgsb"  # lbfgsb (bounded log length-scales) or minimize (the PILCO toolbox's BFGS)
     max_pseudo_inputs: int = 300
     pseudo_input_iters: int = 0  # FITC likelihood iterations moving the pseudo-inputs; 0: random subset
     policy_restarts: int = 1  # fresh controllers (Eq. 4-1) tried when the optimised one predicts ...
@@ -371,6 +373,8 @@ class LearningSettings:
         check(0 <= self.policy_flat_fraction < 1, "policy_flat_fraction", "must be in [0, 1)")
         check(self.policy_input_noise in POLICY_INPUT_NOISE, "policy_input_noise",
               f"must be one of {', '.join(POLICY_INPUT_NOISE)}")
+        check(self.policy_optimizer in POLICY_OPTIMIZERS, "policy_optimizer",
+              f"must be one of {', '.join(POLICY_OPTIMIZERS)}")
         check(self.pseudo_input_iters >= 0, "pseudo_input_iters", "must be >= 0")
         check(self.policy_restarts >= 0, "policy_restarts", "must be >= 0")
         check(0 < self.restart_above <= 1, "restart_above", "must be in (0, 1] (a fraction of the cost's maximum)")

@@ -402,7 +402,8 @@ class _Searches:
                                obs_var=policy_input_variance(scn, p.sigma_pi),
                                flat_iters=scn.learning.policy_flat_iters,
                                flat_fraction=scn.learning.policy_flat_fraction,
-                               pad_step=scn.learning.policy_pad_points)
+                               pad_step=scn.learning.policy_pad_points,
+                               optimizer=scn.learning.policy_optimizer)
 
     def fresh(self, what: str, starts: int = 1) -> Any:
         """The search from a fresh controller (Eq. 4-1), or the best of ``starts`` screened

@@ -2,10 +2,14 @@
 
 The expected return of the moment-matching rollout is differentiated by JAX
 (reverse mode through ``lax.scan``, which is exactly the chain rule of
-Eqs. (3-74)-(3-78)) and minimised with scipy's L-BFGS-B. Non-finite values
-never reach the optimiser: they are reported as a large cost with a zero
-gradient, the best finite iterate is kept, and a search that never saw a
-finite value fails loudly so the caller keeps its previous policy.
+Eqs. (3-74)-(3-78)) and minimised with scipy's L-BFGS-B (``optimizer="lbfgsb"``,
+log length-scales bounded), or with the PILCO toolbox's own optimiser
+(``optimizer="minimize"``: BFGS with Wolfe-Powell line searches, unbounded;
+:mod:`ros2_pilco.core.policy.minimize`). L-BFGS-B never sees a non-finite value:
+it is reported as a large cost with a zero gradient; ``minimize`` sees it as the
+toolbox's does and bisects back. Either way the best finite iterate is kept, and a
+search that never saw a finite value fails loudly so the caller keeps its previous
+policy.
 """
 
 from __future__ import annotations
@@ -19,8 +23,10 @@ from typing import Callable, NamedTuple
 import numpy as np
 from scipy.optimize import Bounds, minimize
 
+from ros2_pilco.core.config.scenario import POLICY_OPTIMIZERS as OPTIMIZERS
 from ros2_pilco.core.gp.model import GPPosterior
 from ros2_pilco.core.policy import controllers
+from ros2_pilco.core.policy.minimize import minimize as toolbox_minimize
 from ros2_pilco.core.prediction.rollout import RolloutSpec, expected_return
 
 log = logging.getLogger(__name__)
@@ -175,9 +181,13 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
                     progress: Callable[[SearchProgress], None] | None = None,
                     should_stop: Callable[[], None] | None = None,
                     obs_var: np.ndarray | None = None, flat_iters: int = 0,
-                    flat_fraction: float = 0.0, pad_step: int = PAD_STEP) -> PolicySearchResult:
-    """Minimise J(ψ) from ``policy0`` (log length-scales kept in
-    ``controllers.LOG_ELL_RANGE``); returns the best finite policy found.
+                    flat_fraction: float = 0.0, pad_step: int = PAD_STEP,
+                    optimizer: str = "lbfgsb") -> PolicySearchResult:
+    """Minimise J(ψ) from ``policy0``; returns the best finite policy found.
+
+    ``optimizer``: ``lbfgsb`` keeps the log length-scales in ``controllers.LOG_ELL_RANGE``
+    and runs ``max_iter`` L-BFGS-B iterations; ``minimize`` runs ``max_iter`` line searches
+    of the toolbox's BFGS, unbounded (:data:`OPTIMIZERS`).
 
     ``max_seconds`` > 0 ends the search at the first objective evaluation after that many
     wall seconds, keeping the best policy so far: an online learner's plant waits for the
@@ -199,6 +209,8 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
 
     from ros2_pilco.core.backend import enable_jax_x64
 
+    if optimizer not in OPTIMIZERS:
+        raise ValueError(f"unknown policy optimizer {optimizer!r}; known: {', '.join(OPTIMIZERS)}")
     enable_jax_x64()
     start = time.perf_counter()
     release_compiled_if_crowded()
@@ -219,7 +231,7 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
         f, g = fg(jnp.asarray(x), jlike, jmodel, jm0, js0, jnoise)
         f, g = float(f), np.asarray(g, dtype=float)
         if not (np.isfinite(f) and np.all(np.isfinite(g))):
-            return 1e6, np.zeros_like(x)
+            return (1e6, np.zeros_like(x)) if optimizer == "lbfgsb" else (float("nan"), g)
         if f < best["f"]:
             best["f"], best["x"] = f, np.array(x)
         return f, g
@@ -231,14 +243,8 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
     clock["t0"] = time.perf_counter()
     callback = _Iterations(best, int(max_iter), start, progress, flat_iters, flat_fraction)
 
-    # maxls 50 (scipy's default 20): along the first search direction of a GP-controller policy
-    # (cart-pole relearning, sparse model, σ_ε,π = 0.04) J rose from 9.15 to 17.8 within a step of
-    # 1e-3, and the line search gave up after 20 evaluations with no iteration done ("ABNORMAL");
-    # with 50 the same search ran its 100 iterations to J = 8.31.
     try:
-        res = minimize(fun, x0, jac=True, method="L-BFGS-B", callback=callback, bounds=Bounds(lo, hi),
-                       options={"maxiter": int(max_iter), "maxcor": 20, "maxls": 50})
-        iterations, message = int(res.nit), str(res.message)
+        iterations, message = _run_optimizer(optimizer, fun, x0, f0, Bounds(lo, hi), int(max_iter), callback)
     except _BudgetSpent:
         iterations, message = callback.k, f"wall-time budget of {max_seconds:g} s spent"
     except _Flat:
@@ -249,3 +255,20 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
     return PolicySearchResult(policy=policy, predicted_cost=best["f"], initial_cost=f0,
                               iterations=iterations, evaluations=count["n"],
                               seconds=time.perf_counter() - start, message=message)
+
+
+def _run_optimizer(optimizer: str, fun: Callable, x0: np.ndarray, f0: float, bounds: Bounds, max_iter: int,
+                   callback: Callable[[np.ndarray], None]) -> tuple[int, str]:
+    """Run ``optimizer`` on ``fun`` from ``x0`` (where it is worth ``f0``); (iterations, message)."""
+    if optimizer == "minimize":
+        if not np.isfinite(f0):
+            raise PolicySearchError("policy search: the initial policy's expected return is not finite")
+        _, _, searches = toolbox_minimize(fun, x0, max_iter, callback=callback)
+        return searches, f"{searches} line searches"
+    # maxls 50 (scipy's default 20): along the first search direction of a GP-controller policy
+    # (cart-pole relearning, sparse model, σ_ε,π = 0.04) J rose from 9.15 to 17.8 within a step of
+    # 1e-3, and the line search gave up after 20 evaluations with no iteration done ("ABNORMAL");
+    # with 50 the same search ran its 100 iterations to J = 8.31.
+    res = minimize(fun, x0, jac=True, method="L-BFGS-B", callback=callback, bounds=bounds,
+                   options={"maxiter": max_iter, "maxcor": 20, "maxls": 50})
+    return int(res.nit), str(res.message)
