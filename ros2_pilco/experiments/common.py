@@ -31,7 +31,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from ros2_pilco.core.config.scenario import Scenario
+from ros2_pilco.core.config.scenario import Scenario, without_neutral_defaults
 from ros2_pilco.core.gp.model import GPHyper, GPPosterior
 from ros2_pilco.core.learning import offline
 from ros2_pilco.core.learning.offline import save_policy_and_model
@@ -147,20 +147,12 @@ class Learned:
 LEARNING_PROCEDURE = 2  # in the key of every learned controller: bump when learning itself changes
 
 
-# Settings added with a default that reproduces what was computed before they existed: they
-# enter the keys of stored results only when set to something else, so results computed
-# before (and every result at the default) stay valid.
-NEUTRAL_DEFAULTS: dict[tuple[str, str], Any] = {("learning", "policy_optimizer"): "lbfgsb"}
-
-
 def hashed_settings(scn: Scenario, drop: tuple[str, ...] = ("description",)) -> dict[str, Any]:
     """The scenario's settings as they enter the key of a stored result: without the sections
-    in ``drop`` and without the :data:`NEUTRAL_DEFAULTS` that hold their default."""
-    out = {k: v for k, v in scn.to_dict().items() if k not in drop}
-    for (section, key), default in NEUTRAL_DEFAULTS.items():
-        if isinstance(out.get(section), dict) and out[section].get(key) == default:
-            out[section] = {k: v for k, v in out[section].items() if k != key}
-    return out
+    in ``drop`` and without the neutral defaults (``scenario.NEUTRAL_DEFAULTS``: a setting
+    added later enters the keys only when it is set to something else, so results computed
+    before it existed keep their keys)."""
+    return {k: v for k, v in without_neutral_defaults(scn.to_dict()).items() if k not in drop}
 
 
 def learning_settings(scn: Scenario) -> dict[str, Any]:

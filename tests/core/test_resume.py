@@ -115,7 +115,18 @@ def test_resume_rejects_another_seed_other_settings_and_a_directory_without_a_jo
     capsys.readouterr()
     assert cli_main(learn_args(tmp_path / "empty", "--resume")) == 2
     assert "nothing to resume" in capsys.readouterr().err
-    # a run journalled by an earlier version, whose settings lack a key this version has
+    # a run journalled by an earlier version, whose settings lack a setting added since with the
+    # default that keeps the earlier behaviour (scenario.NEUTRAL_DEFAULTS), resumes as it ran
+    lines = (out / TRIAL_JOURNAL).read_bytes().splitlines()
+    head = json.loads(lines[0].split(b" ", 1)[1])
+    del head["meta"]["settings"]["learning"]["policy_optimizer"]
+    body = json.dumps(head).encode()
+    (out / TRIAL_JOURNAL).write_bytes(b"\n".join([b"%08x %s" % (zlib.crc32(body), body), *lines[1:]]) + b"\n")
+    assert cli_main(args) == 0
+    capsys.readouterr()
+    assert cli_main([*args, "--set", "learning.policy_optimizer=minimize"]) == 2
+    assert "learning.policy_optimizer" in capsys.readouterr().err
+    # ... and one whose settings lack a key this version has
     lines = (out / TRIAL_JOURNAL).read_bytes().splitlines()
     head = json.loads(lines[0].split(b" ", 1)[1])
     del head["meta"]["settings"]["learning"]["stall_explore_above"]

@@ -333,6 +333,21 @@ class NoiseSettings:
 POLICY_INPUT_NOISE = ("model", "sigma_pi")
 POLICY_OPTIMIZERS = ("lbfgsb", "minimize")  # scipy's L-BFGS-B, bounded; the PILCO toolbox's minimize.m BFGS
 
+# Settings added with a default that reproduces what ran before they existed. A record made
+# without one means the same as one that holds the default: stored results keep their keys
+# and a run recorded before can resume (:func:`without_neutral_defaults`).
+NEUTRAL_DEFAULTS: dict[tuple[str, str], Any] = {("learning", "policy_optimizer"): "lbfgsb"}
+
+
+def without_neutral_defaults(settings: Mapping[str, Any]) -> dict[str, Any]:
+    """A scenario's settings (:meth:`Scenario.to_dict`) without the :data:`NEUTRAL_DEFAULTS`
+    that hold their default."""
+    out = dict(settings)
+    for (section, key), default in NEUTRAL_DEFAULTS.items():
+        if isinstance(out.get(section), Mapping) and out[section].get(key) == default:
+            out[section] = {k: v for k, v in out[section].items() if k != key}
+    return out
+
 
 @dataclass(frozen=True)
 class LearningSettings:

@@ -18,7 +18,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ros2_pilco import __version__
-from ros2_pilco.core.config.scenario import Scenario
+from ros2_pilco.core.config.scenario import Scenario, without_neutral_defaults
 from ros2_pilco.core.gp.model import GPHyper, GPPosterior, posterior_from_arrays
 from ros2_pilco.core.learning.progress import MultiHooks
 from ros2_pilco.core.learning.runner import (
@@ -224,7 +224,8 @@ def resume_run(scn: Scenario, seed: int, out: Path, progress: Progress = lambda 
     if meta.get("seed") != seed:
         raise ValueError(f"{path}: the run used seed {meta.get('seed')}, not {seed}")
     recorded = meta.get("settings", {})
-    changed = changed_settings(recorded, json.loads(json.dumps(scn.to_dict())))
+    changed = changed_settings(without_neutral_defaults(recorded),
+                               without_neutral_defaults(json.loads(json.dumps(scn.to_dict()))))
     if changed:
         unknown = [k for k in changed if not _has_key(recorded, k)]
         older = (f" ({', '.join(unknown)}: not in the run's settings; an earlier version of ros2_pilco, "
