@@ -286,8 +286,10 @@ def per_seed_views(s: dict) -> list[dict] | None:
 
 def across_seeds(fn: Callable[[dict], Any] | None, s: dict | list[dict]) -> tuple[str, str]:
     """(ours, per-seed values) of one quantity, from a summary or from a list of per-seed views
-    (:func:`pool`): the across-seed mean ± 95 % interval for a number, the most common answer
-    with its count for a statement; one seed: its value."""
+    (:func:`pool`). A number: the across-seed mean ± 95 % interval. A statement (a range, the
+    best setting): from a several-seed summary, the statement about its across-seed mean costs
+    with how many seeds alone give the same; from pooled views, the most common answer with
+    its count. One seed: its value."""
     from ros2_pilco.experiments.executor import ci95
 
     views = s if isinstance(s, list) else seed_views(s)
@@ -300,6 +302,12 @@ def across_seeds(fn: Callable[[dict], Any] | None, s: dict | list[dict]) -> tupl
         c = ci95(nums)
         return f"{c['mean']:.4g} ± {c['ci95']:.2g} (n = {c['n']})", ", ".join(f"{v:.3g}" for v in nums)
     texts = [str(v) for v in vals if v is not None]
+    whole = _value(fn, s) if isinstance(s, dict) else None
+    if whole is not None:
+        same = texts.count(str(whole))
+        alone = f"; {same} of {len(vals)} seeds alone give the same" if same else ""
+        return f"{_fmt(whole)} (of the {len(vals)}-seed mean costs{alone})", \
+            "; ".join(_fmt(v) for v in vals) if texts else "—"
     if not texts:
         return "—", ""
     top = max(set(texts), key=texts.count)
@@ -413,7 +421,7 @@ def build_blocks(dirs: list[Path], out_dir: Path) -> list[tuple]:
         name = s["experiment"]
         run = " + ".join(_run_text(d, m) for d, m in members)
         for q, ref in THESIS.get(name, {}).items():
-            ours, per_seed = across_seeds(OURS.get(name, {}).get(q), views if views else s)
+            ours, per_seed = across_seeds(OURS.get(name, {}).get(q), s if len(members) == 1 or not views else views)
             rows.append((name, q, ours, per_seed or "—", _fmt(ref), run))
     blocks += [("h2", "Our numbers beside the thesis's"),
                ("p", "Thesis values: Chapter 4 for the second-order system and the cart-pole, Chapters 6 and 7 "

@@ -281,7 +281,13 @@ def test_report_gives_each_quantity_across_seeds_with_a_t_interval(tmp_path):
     ours, _ = across_seeds(OURS["noise-variance"]["reference trials at N(0, 0.01²), σ_ε,π = 0.01 controller"], s)
     assert ours.startswith("11 ± ")  # seeds' reference means 10, 11, 12
     best, _ = across_seeds(OURS["noise-variance"]["best controller at the largest σ"], s)
+    assert best == "σ_ε,π = 0.01 (of the 3-seed mean costs; 3 of 3 seeds alone give the same)"
+    # pooled per-seed views (no summary over all the seeds): the most common answer
+    best, _ = across_seeds(OURS["noise-variance"]["best controller at the largest σ"], seed_views(s))
     assert best == "σ_ε,π = 0.01 (3 of 3 seeds)"
+    # a range is a statement about the across-seed means: not the range of any one seed
+    span, _ = across_seeds(lambda v: f"{min(r['mean'] for r in v['results']):.2f}", s)
+    assert span.startswith(f"{min(r['mean'] for r in s['results']):.2f} (of the 3-seed mean costs")
     one, _ = across_seeds(OURS["noise-variance"]["best controller at the largest σ"], dict(s, results=rows(0.01, per)))
     assert one == "—"  # one controller: nothing to choose between
 
