@@ -382,8 +382,11 @@ def _seed_text(seeds: Any) -> str:
 
 
 def _run_text(d: Path, s: dict) -> str:
-    """Where a summary is and what it ran: ``dir (scenario, quick, seeds 1–4)``."""
-    run = ", ".join(v for v in (s.get("scenario"), "quick" if s.get("quick") else None,
+    """Where a summary is and what it ran: ``dir (scenario, quick, seeds 1–4)`` (every case's
+    scenario for a study of several)."""
+    cases = (s.get("parameters") or {}).get("cases") or []
+    scenario = " / ".join(dict.fromkeys(c["scenario"] for c in cases if "scenario" in c)) or s.get("scenario")
+    run = ", ".join(v for v in (scenario, "quick" if s.get("quick") else None,
                                 f"seeds {_seed_text(s.get('seeds'))}") if v)
     return f"{d} ({run})"
 
