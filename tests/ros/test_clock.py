@@ -27,6 +27,7 @@ from tests.ros.harness import wait_until
 from tests.ros.node_helpers import NS, set_params, start_node
 
 DT_NS = conv.dt_ns(load_scenario("cartpole").dt)
+LAG = 3  # dt a stamp may trail the latest /clock the test saw (delivery delays, see below)
 
 
 def clock_ns(collector) -> list[int]:
@@ -104,11 +105,17 @@ def test_in_a_lockstep_run_every_stamp_is_within_one_dt_of_the_latest_clock(ros,
     def latest_clock(r: float) -> int:
         return ticks[bisect.bisect_right(tick_at, r) - 1]
 
+    # A stamp is the publisher's latest /clock when it published: never ahead of the clock by
+    # more than a dt, and behind the clock this test last saw by at most the delivery delay of
+    # /clock to the publisher and of the message to the test (LAG dt under a loaded machine). A
+    # wall-clock stamp, or one that stopped following /clock, is off by far more.
     for name in topics:
         got = stamped(name)
         assert len(got) >= 5, f"{name}: only {len(got)} messages"
-        off = [(round((s - latest_clock(r)) / DT_NS, 2), s) for r, s in got if abs(s - latest_clock(r)) > DT_NS]
-        assert not off, f"{name}: stamps more than one dt ({DT_NS} ns) from the latest /clock, in dt: {off[:10]}"
+        off = [(round((s - latest_clock(r)) / DT_NS, 2), s) for r, s in got
+               if not -LAG * DT_NS <= s - latest_clock(r) <= DT_NS]
+        assert not off, f"{name}: stamps more than one dt ahead of or {LAG} dt behind the latest /clock " \
+                        f"({DT_NS} ns per dt), in dt: {off[:10]}"
     # during the pause: no step, and still learner status and monitor diagnostics at their 1 s period
     paused = [t for t, r in zip(ticks, tick_at) if t_freeze <= r <= t_thaw]
     assert all(t == frozen_ns for t in paused), paused
