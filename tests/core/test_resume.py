@@ -100,6 +100,15 @@ def test_a_trial_saved_but_not_journalled_is_dropped_on_resume(tmp_path, caplog)
     assert data.num_trials == 3 and not np.any(data.transitions().y_prev == 7.0)
 
 
+def _drop_recorded_setting(out, key: str) -> None:
+    """Rewrite the run's journal header as a version without ``learning.<key>`` wrote it."""
+    lines = (out / TRIAL_JOURNAL).read_bytes().splitlines()
+    head = json.loads(lines[0].split(b" ", 1)[1])
+    del head["meta"]["settings"]["learning"][key]
+    body = json.dumps(head).encode()
+    (out / TRIAL_JOURNAL).write_bytes(b"\n".join([b"%08x %s" % (zlib.crc32(body), body), *lines[1:]]) + b"\n")
+
+
 def test_resume_rejects_another_seed_other_settings_and_a_directory_without_a_journal(tmp_path, capsys):
     out = tmp_path / "run"
     run_learning(fast_scenario(), seed=4, trials=1, out=out)
@@ -117,21 +126,13 @@ def test_resume_rejects_another_seed_other_settings_and_a_directory_without_a_jo
     assert "nothing to resume" in capsys.readouterr().err
     # a run journalled by an earlier version, whose settings lack a setting added since with the
     # default that keeps the earlier behaviour (scenario.NEUTRAL_DEFAULTS), resumes as it ran
-    lines = (out / TRIAL_JOURNAL).read_bytes().splitlines()
-    head = json.loads(lines[0].split(b" ", 1)[1])
-    del head["meta"]["settings"]["learning"]["policy_optimizer"]
-    body = json.dumps(head).encode()
-    (out / TRIAL_JOURNAL).write_bytes(b"\n".join([b"%08x %s" % (zlib.crc32(body), body), *lines[1:]]) + b"\n")
+    _drop_recorded_setting(out, "policy_optimizer")
     assert cli_main(args) == 0
     capsys.readouterr()
     assert cli_main([*args, "--set", "learning.policy_optimizer=minimize"]) == 2
     assert "learning.policy_optimizer" in capsys.readouterr().err
     # ... and one whose settings lack a key this version has
-    lines = (out / TRIAL_JOURNAL).read_bytes().splitlines()
-    head = json.loads(lines[0].split(b" ", 1)[1])
-    del head["meta"]["settings"]["learning"]["stall_explore_above"]
-    body = json.dumps(head).encode()
-    (out / TRIAL_JOURNAL).write_bytes(b"\n".join([b"%08x %s" % (zlib.crc32(body), body), *lines[1:]]) + b"\n")
+    _drop_recorded_setting(out, "stall_explore_above")
     assert cli_main(args) == 2
     assert "learning.stall_explore_above: not in the run's settings; an earlier version" in capsys.readouterr().err
 
