@@ -80,7 +80,7 @@ from ros2_pilco.nodes.params import (
     declare_max_effort,
     declare_scenario,
 )
-from ros2_pilco.nodes.runtime import run_node
+from ros2_pilco.nodes.runtime import DISCOVERY_SETTLE, run_node
 
 RESET_MODES = ("routine", "operator")
 STOP_ACTIONS = ("zero", "hold")
@@ -439,8 +439,11 @@ class BridgeNode(Node):
         assert self.homing is not None and self.settler is not None
         self.reset_state = "homing"
         name = self.homing.srv_name
-        if not await self._wait(self.homing.service_is_ready, min(deadline, time.monotonic() + 10.0)):
-            raise ResetFailed(f"homing service {name} is not available")
+        if not self.homing.service_is_ready():
+            if not await self._wait(self.homing.service_is_ready, min(deadline, time.monotonic() + 10.0)):
+                raise ResetFailed(f"homing service {name} is not available")
+            settled = time.monotonic() + DISCOVERY_SETTLE  # it has just appeared: let it match this client
+            await self._wait(lambda: time.monotonic() >= settled, deadline)
         future = self.homing.call_async(Trigger.Request())
         if not await self._wait(future.done, deadline):
             raise ResetFailed(f"homing service {name} did not answer within reset.timeout")

@@ -10,6 +10,8 @@ import rclpy
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
+from ros2_pilco.nodes.runtime import DISCOVERY_SETTLE, spin_for
+
 
 def main(*, namespace: str = "/pilco", bridge: str = "bridge", timeout: float = 10.0) -> int:
     """Call the confirmation service; print its answer; 0 if a waiting reset was confirmed."""
@@ -25,6 +27,7 @@ def main(*, namespace: str = "/pilco", bridge: str = "bridge", timeout: float = 
                 print(f"no bridge offers {service} (waited {timeout:g} s)", file=sys.stderr)
                 return 1
             rclpy.spin_once(node, timeout_sec=0.1)
+        spin_for(node, DISCOVERY_SETTLE)
         future = client.call_async(Trigger.Request())
         while not future.done():
             if time.monotonic() > deadline:

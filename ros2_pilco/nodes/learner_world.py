@@ -38,6 +38,7 @@ from ros2_pilco.core.learning.session import model_arrays
 from ros2_pilco.core.policy.deployable import Policy
 from ros2_pilco.nodes import conversions as conv
 from ros2_pilco.nodes.params import ParamSpec
+from ros2_pilco.nodes.runtime import DISCOVERY_SETTLE
 
 CONTROLLER_MODE = {"random": "random", "warm_start": "policy", "policy": "policy", "confirm": "policy",
                    "variance": "zero"}
@@ -180,6 +181,15 @@ class RosTrials:
                 raise TrialFailed(f"timed out after {timeout:g} s waiting for {what}")
             time.sleep(0.01)
 
+    def wait_for_server(self, ready: Callable[[], bool], what: str) -> None:
+        """Wait until a server is there; one that has only just appeared gets DISCOVERY_SETTLE s
+        more, so that it has matched this client before the first request."""
+        if ready():
+            return
+        self.wait(ready, self.values["service_timeout"], what)
+        settled = time.monotonic() + DISCOVERY_SETTLE
+        self.wait(lambda: time.monotonic() >= settled, DISCOVERY_SETTLE + 1.0, what)
+
     def _call(self, future: Any, what: str) -> Any:
         self.wait(future.done, self.values["service_timeout"], what)
         try:
@@ -189,8 +199,7 @@ class RosTrials:
 
     def set_controller_mode(self, mode: str, strict: bool = True) -> None:
         try:
-            self.wait(self.ctrl_params.services_are_ready, self.values["service_timeout"],
-                      f"parameter services of {self.controller_fqn}")
+            self.wait_for_server(self.ctrl_params.services_are_ready, f"parameter services of {self.controller_fqn}")
             res = self._call(self.ctrl_params.set_parameters([Parameter("mode", Parameter.Type.STRING, mode)]),
                              f"setting {self.controller_fqn} mode")
             if not res.results or not res.results[0].successful:
@@ -208,7 +217,7 @@ class RosTrials:
         reset service is there).
         """
         v, client = self.values, self.reset_client
-        self.wait(client.service_is_ready, v["service_timeout"], f"service {client.srv_name}")
+        self.wait_for_server(client.service_is_ready, f"service {client.srv_name}")
         future = client.call_async(ResetEpisode.Request(reason=f"trial {self.trial_index} ({kind})"))
         timeout, start = float(v["reset_timeout"]), time.monotonic()
         seen, waiting = start, False  # when the reset service was last seen in the graph

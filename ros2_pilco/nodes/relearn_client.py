@@ -20,6 +20,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from ros2_pilco_msgs.action import Relearn
 
+from ros2_pilco.nodes.runtime import DISCOVERY_SETTLE, spin_for
 from ros2_pilco.terminal import ProgressDisplay
 
 
@@ -44,6 +45,7 @@ def cancel_all(node: Node, action: str, timeout: float) -> int:
     if not client.wait_for_service(timeout_sec=timeout):
         print(f"no Relearn action server at {action} after {timeout:.0f} s", file=sys.stderr)
         return 1
+    spin_for(node, DISCOVERY_SETTLE)
     future = client.call_async(CancelGoal.Request())
     if not _spin_until(node, future, timeout):
         print("no answer to the cancel request", file=sys.stderr)
@@ -68,10 +70,14 @@ def main(*, sigma_pi: float = 0.0, warm_start_trials: int = 0, variance_trial: b
             print(f"no Relearn action server at {action} after {timeout:.0f} s (is the learner running, and on "
                   "this ROS_DOMAIN_ID?)", file=sys.stderr)
             return 1
+        spin_for(node, DISCOVERY_SETTLE)
         goal = Relearn.Goal(sigma_pi=float(sigma_pi), warm_start_trials=int(warm_start_trials),
                             variance_trial=bool(variance_trial), reason=reason)
         sent = client.send_goal_async(goal, feedback_callback=lambda m: display.update(_progress(m.feedback)))
-        if not _spin_until(node, sent, timeout) or not sent.result().accepted:
+        if not _spin_until(node, sent, timeout):
+            print(f"the learner did not answer the goal within {timeout:.0f} s", file=sys.stderr)
+            return 1
+        if not sent.result().accepted:
             print("the learner refused the goal: a session is running (see learner/status)", file=sys.stderr)
             return 1
         handle = sent.result()

@@ -29,6 +29,19 @@ EXIT_GRACE = 10.0
 SPIN_SLICE = 0.1  # s: longest wait of the executor before the stop flag is checked again
 DRAIN_GRACE = 2.0  # s: the executor still runs after close while the node says it is draining
 ACK_GRACE = 1.0  # s, in all: at exit, reliable publishers wait for their subscribers' acknowledgements
+# A client that has just seen its server waits this long before its first request. Seeing the
+# server means this side has matched the server's endpoints; the server matching the client's
+# response reader can lag behind under load, and Fast DDS drops a response whose reader is
+# still unmatched 100 ms after the request ("client will not receive response"): the request
+# is carried out and its answer lost.
+DISCOVERY_SETTLE = 0.5
+
+
+def spin_for(node: Node, seconds: float) -> None:
+    """Spin ``node`` in this thread for ``seconds`` (a one-shot command-line client)."""
+    deadline = time.monotonic() + seconds
+    while rclpy.ok() and (left := deadline - time.monotonic()) > 0:
+        rclpy.spin_once(node, timeout_sec=min(left, SPIN_SLICE))
 
 
 def steady_timer(node: Node, period: float, callback: Callable[[], None],

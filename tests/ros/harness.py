@@ -26,6 +26,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
+from ros2_pilco.nodes.runtime import DISCOVERY_SETTLE
+
 VENV = Path(sys.prefix)
 _domain_counter = itertools.count()
 
@@ -231,6 +233,11 @@ class RosSandbox:
     def call(self, srv_type: Any, service: str, request: Any, timeout: float = 20.0) -> Any:
         client = self.node.create_client(srv_type, service)
         wait_until(client.service_is_ready, timeout, f"service {service} ready")
+        # The new client sees the server at once (its endpoints are known to this process); the
+        # server may not have matched the client's response reader yet, and Fast DDS drops a
+        # response that finds it unmatched (runtime.DISCOVERY_SETTLE). Under the suite's load
+        # the server's discovery lags more than in a user's shell: wait longer than the nodes do.
+        time.sleep(2 * DISCOVERY_SETTLE)
         future = client.call_async(request)
         wait_until(future.done, timeout, f"response from {service}")
         self.node.destroy_client(client)

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 
 from rclpy.node import Node
 from ros2_pilco_msgs.msg import LearnerStatus
 from ros2_pilco_msgs.srv import Retrain
 from sensor_msgs.msg import JointState
 
-from ros2_pilco.nodes.runtime import run_node
+from ros2_pilco.nodes.runtime import DISCOVERY_SETTLE, run_node
 
 
 class Talker(Node):
@@ -49,10 +50,14 @@ class Relay(Node):
         self.create_subscription(JointState, "joint_states", self.on_state, 10)
         self.client = self.create_client(Retrain, "retrain")
         self.future = None
+        self.seen: float | None = None  # when the service was first ready
 
     def on_state(self, msg: JointState) -> None:
         self.count += 1
-        if self.future is None and self.count >= 5 and self.client.service_is_ready():
+        if self.seen is None and self.client.service_is_ready():
+            self.seen = time.monotonic()
+        if self.future is None and self.count >= 5 and self.seen is not None and \
+                time.monotonic() - self.seen >= DISCOVERY_SETTLE:
             self.future = self.client.call_async(Retrain.Request(sigma_pi=0.04, reason="smoke"))
             self.future.add_done_callback(lambda f: setattr(self, "reply", f.result().message))
         out = LearnerStatus(data_points=self.count, phase="relaying", message=self.reply,
