@@ -74,8 +74,9 @@ learning:                     # Algorithm 3.1
   gp_train_iters: 300         # evidence-maximisation iterations per GP restart
   gp_restarts: 2              # extra random restarts of the GP hyper-parameters
   policy_iters: 150           # policy-optimisation iterations per learning iteration (toolbox: 150)
-  policy_optimizer: lbfgsb    # L-BFGS-B, log length-scales bounded to [0.01, 100]; or minimize: the
-                              # PILCO toolbox's BFGS (policy_iters line searches, unbounded)
+  policy_optimizer: lbfgsb    # L-BFGS-B, log length-scales bounded to [0.01, 100]; lbfgsb_unbounded:
+                              # the same without bounds; minimize: the PILCO toolbox's BFGS
+                              # (policy_iters line searches, unbounded)
   policy_search_seconds: 0.0  # wall-time budget per policy search, the best policy so far kept
                               # (0.0: none); bounds how long an online plant waits for the learner
   policy_flat_iters: 0        # > 0: a search ends once its predicted cost fell by at most
@@ -83,8 +84,9 @@ learning:                     # Algorithm 3.1
   policy_pad_points: 100      # the search pads its model to a multiple of this many points (zero
                               # weight, no effect on J): one compiled rollout per multiple
   policy_input_noise: model   # measurement noise on the controller's input in the rollout: model
-                              # (the GP's sn^2/2, as the PILCO toolbox) or sigma_pi (sigma_eps,pi^2
-                              # on every state: controller.noise_std, or sigma_hat after a variance trial)
+                              # (the GP's sn^2/2, as the PILCO toolbox 0.9), sigma_pi (sigma_eps,pi^2
+                              # on every state: controller.noise_std, or sigma_hat after a variance
+                              # trial) or none (as the toolbox's later propagated.m)
   max_pseudo_inputs: 300      # switch to the sparse GP above this many points (section 3-5-3)
   pseudo_input_iters: 0       # FITC: 0 = pseudo-inputs are a random subset of the data;
                               # > 0 = that many likelihood iterations moving them (slow)

@@ -112,6 +112,11 @@ def test_controller_input_noise_is_the_models_unless_given():
     assert policy_input_variance(scn, 0.04) is None
     scn2 = scn.with_overrides({"learning.policy_input_noise": "sigma_pi"})
     np.testing.assert_allclose(policy_input_variance(scn2, 0.04), np.full(4, 0.04 ** 2))
+    # none: the controller sees the predicted state itself, as the toolbox's later propagated.m
+    scn3 = scn.with_overrides({"learning.policy_input_noise": "none"})
+    np.testing.assert_array_equal(policy_input_variance(scn3, 0.04), np.zeros(4))
+    clean = propagate(m, s, post, session.policy.params, session.spec, policy_input_variance(scn3, 0.04))
+    assert all(np.all(np.isfinite(a)) for a in clean) and np.abs(clean[1] - own[1]).max() > 1e-6
     spec, like = session.spec, session.policy.params
     vec, m0, s0 = controllers.flatten(like), scn.initial_state.mu0, scn.initial_state.sigma0
     fg = policy_search.value_and_grad_fn(like, spec)
@@ -180,6 +185,21 @@ def test_the_toolbox_optimiser_descends_and_counts_line_searches():
     assert again == pytest.approx(res.predicted_cost, rel=1e-9)
     with pytest.raises(ValueError, match="unknown policy optimizer"):
         optimise_policy(session.policy.params, *args, max_iter=1, optimizer="cg")
+
+
+@pytest.mark.parametrize("optimizer, bounded", [("lbfgsb", True), ("lbfgsb_unbounded", False), ("minimize", False)])
+def test_only_lbfgsb_holds_the_search_inside_its_bounds(optimizer, bounded):
+    """A bowl whose lowest point lies outside the box: ``lbfgsb`` stops on the box's face, the
+    unbounded optimisers reach the bottom."""
+    centre = np.array([3.0, -0.5])
+    fun = lambda x: (float(np.sum((x - centre) ** 2)), 2.0 * (x - centre))  # noqa: E731
+    box = policy_search.Bounds(np.array([-1.0, -1.0]), np.array([1.0, 1.0]))
+    x = []
+    policy_search._run_optimizer(optimizer, lambda v: x.append(np.array(v)) or fun(v), np.zeros(2), fun(np.zeros(2))[0],
+                                 box, 50, lambda v: None)
+    best = min(x, key=lambda v: fun(v)[0])
+    np.testing.assert_allclose(best, [1.0, -0.5] if bounded else centre, atol=1e-6)
+    assert bounded == all(np.all(np.abs(v) <= 1.0 + 1e-12) for v in x)
 
 
 def test_a_spent_wall_time_budget_ends_the_search_with_the_best_policy_so_far():

@@ -211,7 +211,7 @@ BAD = [
     (_set("learning.max_trials", 0), "learning.max_trials must be >= 1"),
     (_set("learning.gp_restarts", -1), "learning.gp_restarts must be >= 0"),
     (_set("learning.policy_search_seconds", -1.0), "learning.policy_search_seconds must be a finite number >= 0"),
-    (_set("learning.policy_input_noise", "measured"), "learning.policy_input_noise must be one of model, sigma_pi"),
+    (_set("learning.policy_input_noise", "measured"), "learning.policy_input_noise must be one of model, sigma_pi, none"),
     (_set("learning.stop_when_solved", "yes"), "learning.stop_when_solved must be of type bool"),
     (_set("success.target", [0.0, None, None]), "success.tolerance must match target length"),
     (_set("success.tolerance", [0.2, None, 0.1, 0.2]), "success.tolerance[2] must be null exactly"),

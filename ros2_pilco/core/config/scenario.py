@@ -330,8 +330,10 @@ class NoiseSettings:
 
 
 
-POLICY_INPUT_NOISE = ("model", "sigma_pi")
-POLICY_OPTIMIZERS = ("lbfgsb", "minimize")  # scipy's L-BFGS-B, bounded; the PILCO toolbox's minimize.m BFGS
+POLICY_INPUT_NOISE = ("model", "sigma_pi", "none")
+# scipy's L-BFGS-B with the log length-scales bounded; the same without bounds; the PILCO
+# toolbox's minimize.m BFGS (unbounded)
+POLICY_OPTIMIZERS = ("lbfgsb", "lbfgsb_unbounded", "minimize")
 
 # Settings added with a default that reproduces what ran before they existed. A record made
 # without one means the same as one that holds the default: stored results keep their keys
@@ -363,8 +365,8 @@ class LearningSettings:
     policy_flat_iters: int = 0  # a search ends when its predicted cost fell by at most policy_flat_fraction
     policy_flat_fraction: float = 0.001  # of itself over this many iterations; 0: it runs policy_iters
     policy_pad_points: int = 100  # the search's model is padded to a multiple of this many points
-    policy_input_noise: str = "model"  # noise on the controller's input in the rollout: model sn²/2 or sigma_pi²
-    policy_optimizer: str = "lbfgsb"  # lbfgsb (bounded log length-scales) or minimize (the PILCO toolbox's BFGS)
+    policy_input_noise: str = "model"  # noise on the controller's input in the rollout: model sn²/2, sigma_pi² or none
+    policy_optimizer: str = "lbfgsb"  # one of POLICY_OPTIMIZERS
     max_pseudo_inputs: int = 300
     pseudo_input_iters: int = 0  # FITC likelihood iterations moving the pseudo-inputs; 0: random subset
     policy_restarts: int = 1  # fresh controllers (Eq. 4-1) tried when the optimised one predicts ...

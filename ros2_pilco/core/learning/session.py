@@ -61,16 +61,19 @@ def rollout_spec(scn: Scenario) -> RolloutSpec:
 def policy_input_variance(scn: Scenario, sigma_pi: float) -> np.ndarray | None:
     """Measurement-noise variance [D] on the controller's input in the rollout (Eq. (3-2)).
 
-    None (``learning.policy_input_noise: model``): the GP model's sn²/2, as the PILCO toolbox.
-    That noise also holds what input noise does to the targets, so at σ = 0.04 the cart-pole
-    model's θ̇ noise implied 0.13 on the controller's input. ``sigma_pi``: σ_ε,π² on every
-    state: the scenario's σ_ε,π, or after a variance trial the σ̂ A-PILCO measured (Eq. (7-5)).
+    None (``learning.policy_input_noise: model``): the GP model's sn²/2, as the PILCO toolbox's
+    release 0.9. That noise also holds what input noise does to the targets, so at σ = 0.04 the
+    cart-pole model's θ̇ noise implied 0.13 on the controller's input. ``sigma_pi``: σ_ε,π² on
+    every state: the scenario's σ_ε,π, or after a variance trial the σ̂ A-PILCO measured
+    (Eq. (7-5)). ``none``: zero, the controller sees the predicted state itself, as the
+    toolbox's later ``base/propagated.m`` (its sn² term is commented out).
     Offline at σ = 0.04 neither choice gives better relearned policies; on four online
     relearning models they move the predicted cost of each policy by 0.07-0.24 only.
     """
-    if scn.learning.policy_input_noise == "model":
+    mode = scn.learning.policy_input_noise
+    if mode == "model":
         return None
-    return np.full(scn.state_dim, float(sigma_pi) ** 2)
+    return np.zeros(scn.state_dim) if mode == "none" else np.full(scn.state_dim, float(sigma_pi) ** 2)
 
 
 def initial_policy(scn: Scenario, rng: np.random.Generator, sigma_pi: float | None = None) -> Policy:

@@ -3,9 +3,9 @@
 The expected return of the moment-matching rollout is differentiated by JAX
 (reverse mode through ``lax.scan``, which is exactly the chain rule of
 Eqs. (3-74)-(3-78)) and minimised with scipy's L-BFGS-B (``optimizer="lbfgsb"``,
-log length-scales bounded), or with the PILCO toolbox's own optimiser
-(``optimizer="minimize"``: BFGS with Wolfe-Powell line searches, unbounded;
-:mod:`ros2_pilco.core.policy.minimize`). L-BFGS-B never sees a non-finite value:
+log length-scales bounded; ``"lbfgsb_unbounded"``, nothing bounded), or with the PILCO
+toolbox's own optimiser (``optimizer="minimize"``: BFGS with Wolfe-Powell line searches,
+unbounded; :mod:`ros2_pilco.core.policy.minimize`). L-BFGS-B never sees a non-finite value:
 it is reported as a large cost with a zero gradient; ``minimize`` sees it as the
 toolbox's does and bisects back. Either way the best finite iterate is kept, and a
 search that never saw a finite value fails loudly so the caller keeps its previous
@@ -186,8 +186,9 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
     """Minimise J(ψ) from ``policy0``; returns the best finite policy found.
 
     ``optimizer``: ``lbfgsb`` keeps the log length-scales in ``controllers.LOG_ELL_RANGE``
-    and runs ``max_iter`` L-BFGS-B iterations; ``minimize`` runs ``max_iter`` line searches
-    of the toolbox's BFGS, unbounded (:data:`OPTIMIZERS`).
+    and runs ``max_iter`` L-BFGS-B iterations; ``lbfgsb_unbounded`` runs them without bounds;
+    ``minimize`` runs ``max_iter`` line searches of the toolbox's BFGS, unbounded
+    (:data:`OPTIMIZERS`).
 
     ``max_seconds`` > 0 ends the search at the first objective evaluation after that many
     wall seconds, keeping the best policy so far: an online learner's plant waits for the
@@ -231,7 +232,7 @@ def optimise_policy(policy0: controllers.ControllerParams, model: GPPosterior, m
         f, g = fg(jnp.asarray(x), jlike, jmodel, jm0, js0, jnoise)
         f, g = float(f), np.asarray(g, dtype=float)
         if not (np.isfinite(f) and np.all(np.isfinite(g))):
-            return (1e6, np.zeros_like(x)) if optimizer == "lbfgsb" else (float("nan"), g)
+            return (float("nan"), g) if optimizer == "minimize" else (1e6, np.zeros_like(x))
         if f < best["f"]:
             best["f"], best["x"] = f, np.array(x)
         return f, g
@@ -269,6 +270,7 @@ def _run_optimizer(optimizer: str, fun: Callable, x0: np.ndarray, f0: float, bou
     # (cart-pole relearning, sparse model, σ_ε,π = 0.04) J rose from 9.15 to 17.8 within a step of
     # 1e-3, and the line search gave up after 20 evaluations with no iteration done ("ABNORMAL");
     # with 50 the same search ran its 100 iterations to J = 8.31.
-    res = minimize(fun, x0, jac=True, method="L-BFGS-B", callback=callback, bounds=bounds,
+    res = minimize(fun, x0, jac=True, method="L-BFGS-B", callback=callback,
+                   bounds=None if optimizer == "lbfgsb_unbounded" else bounds,
                    options={"maxiter": max_iter, "maxcor": 20, "maxls": 50})
     return int(res.nit), str(res.message)
