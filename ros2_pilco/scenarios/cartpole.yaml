@@ -87,6 +87,8 @@ learning:                     # Algorithm 3.1
                               # (the GP's sn^2/2, as the PILCO toolbox 0.9), sigma_pi (sigma_eps,pi^2
                               # on every state: controller.noise_std, or sigma_hat after a variance
                               # trial) or none (as the toolbox's later propagated.m)
+  policy_jitter: 0.0          # added to the controller's action variance in the rollout (the
+                              # toolbox's gp2.m adds 1e-6)
   max_pseudo_inputs: 300      # switch to the sparse GP above this many points (section 3-5-3)
   pseudo_input_iters: 0       # FITC: 0 = pseudo-inputs are a random subset of the data;
                               # > 0 = that many likelihood iterations moving them (slow)

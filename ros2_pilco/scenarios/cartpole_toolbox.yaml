@@ -17,5 +17,6 @@ controller:
 
 learning:
   policy_optimizer: minimize  # the toolbox's BFGS (ros2_pilco/core/policy/minimize.py)
+  policy_jitter: 1.0e-6       # gp2.m's jitter on the controller's action variance
   policy_restarts: 0          # the toolbox neither restarts a search ...
   stall_trials: 0             # ... nor handles a stall

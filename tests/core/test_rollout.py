@@ -187,6 +187,37 @@ def test_the_toolbox_optimiser_descends_and_counts_line_searches():
         optimise_policy(session.policy.params, *args, max_iter=1, optimizer="cg")
 
 
+def test_the_jitter_is_added_to_the_action_variance_before_the_saturation():
+    """learning.policy_jitter (the toolbox's gp2.m: 1e-6) enters the rollout spec and adds to
+    the controller's pre-saturation action variance only; J moves by a little."""
+    from ros2_pilco.core.learning.session import rollout_spec
+    from ros2_pilco.core.prediction.saturation import saturation_moments
+
+    rng = np.random.default_rng(4)
+    scn, session, post = _cartpole_model(rng)
+    jittered = rollout_spec(scn.with_overrides({"learning.policy_jitter": 1e-3}))
+    assert session.spec.action_jitter == 0.0 and jittered.action_jitter == 1e-3
+    m, s, noise = np.array([0.1, -0.2, 0.3, 0.5]), np.diag([0.02, 0.03, 0.04, 0.05]), np.full(4, 1e-4)
+    policy = session.policy.params
+    mean, cov = state_action(m, s, policy, jittered, noise)
+    lay = session.spec.layout
+    from ros2_pilco.core.prediction.trig import augment
+    mz, _ = augment(m, s, lay.angle_idx)
+    _, szn = augment(m, s + np.diag(noise), lay.angle_idx)
+    pi = controllers.moments(policy, mz[lay.feature_idx], szn[lay.feature_idx][:, lay.feature_idx])
+    sat = saturation_moments(pi.mean, pi.cov + 1e-3 * np.eye(1), np.asarray(jittered.u_max))
+    np.testing.assert_allclose(mean[-1:], sat.mean, rtol=1e-12)
+    np.testing.assert_allclose(cov[-1:, -1:], sat.cov, rtol=1e-12)
+    plain_mean, plain_cov = state_action(m, s, policy, session.spec, noise)
+    np.testing.assert_array_equal(plain_mean[:-1], mean[:-1])
+    assert plain_cov[-1, -1] < cov[-1, -1]
+    j0 = float(expected_return(policy, post, m, s, session.spec))
+    j1 = float(expected_return(policy, post, m, s, jittered))
+    assert 0 < abs(j1 - j0) < 1e-2 * j0
+    with pytest.raises(ValueError, match="policy_jitter must be a finite number >= 0"):
+        scn.with_overrides({"learning.policy_jitter": -1e-6})
+
+
 @pytest.mark.parametrize("optimizer, bounded", [("lbfgsb", True), ("lbfgsb_unbounded", False), ("minimize", False)])
 def test_only_lbfgsb_holds_the_search_inside_its_bounds(optimizer, bounded):
     """A bowl whose lowest point lies outside the box: ``lbfgsb`` stops on the box's face, the

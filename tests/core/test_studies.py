@@ -238,19 +238,24 @@ def test_learned_controllers_are_keyed_by_learning_settings_only():
 
 
 def test_a_setting_at_its_neutral_default_leaves_the_keys_of_stored_results_as_they_were():
-    """learning.policy_optimizer: lbfgsb is what every result computed before the setting existed
-    ran, so it is left out of the keys; minimize enters them."""
-    from ros2_pilco.core.config.scenario import load_scenario
+    """learning.policy_optimizer: lbfgsb and learning.policy_jitter: 0 are what every result
+    computed before the settings existed ran, so they are left out of the keys; other values
+    enter them."""
+    from ros2_pilco.core.config.scenario import NEUTRAL_DEFAULTS, load_scenario
     from ros2_pilco.experiments.common import controller_tag, hashed_settings, learning_settings
 
     scn = load_scenario("cartpole")
     toolbox = scn.with_overrides({"learning.policy_optimizer": "minimize"})
     before = scn.to_dict()
-    del before["learning"]["policy_optimizer"]  # the settings as a release without it recorded them
+    for section, key in NEUTRAL_DEFAULTS:  # the settings as a release without them recorded them
+        del before[section][key]
     assert learning_settings(scn) == {k: v for k, v in before.items() if k not in ("apilco", "description")}
     assert hashed_settings(scn) == {k: v for k, v in before.items() if k != "description"}
     assert learning_settings(toolbox)["learning"]["policy_optimizer"] == "minimize"
     assert controller_tag("gp", toolbox, 1) != controller_tag("gp", scn, 1)
+    jitter = scn.with_overrides({"learning.policy_jitter": 1e-6})
+    assert learning_settings(jitter)["learning"]["policy_jitter"] == 1e-6
+    assert controller_tag("gp", jitter, 1) != controller_tag("gp", scn, 1)
 
 
 def test_report_gives_each_quantity_across_seeds_with_a_t_interval(tmp_path):

@@ -338,7 +338,8 @@ POLICY_OPTIMIZERS = ("lbfgsb", "lbfgsb_unbounded", "minimize")
 # Settings added with a default that reproduces what ran before they existed. A record made
 # without one means the same as one that holds the default: stored results keep their keys
 # and a run recorded before can resume (:func:`without_neutral_defaults`).
-NEUTRAL_DEFAULTS: dict[tuple[str, str], Any] = {("learning", "policy_optimizer"): "lbfgsb"}
+NEUTRAL_DEFAULTS: dict[tuple[str, str], Any] = {("learning", "policy_optimizer"): "lbfgsb",
+                                                ("learning", "policy_jitter"): 0.0}
 
 
 def without_neutral_defaults(settings: Mapping[str, Any]) -> dict[str, Any]:
@@ -367,6 +368,7 @@ class LearningSettings:
     policy_pad_points: int = 100  # the search's model is padded to a multiple of this many points
     policy_input_noise: str = "model"  # noise on the controller's input in the rollout: model sn²/2, sigma_pi² or none
     policy_optimizer: str = "lbfgsb"  # one of POLICY_OPTIMIZERS
+    policy_jitter: float = 0.0  # added to the controller's action variance in the rollout (toolbox: 1e-6)
     max_pseudo_inputs: int = 300
     pseudo_input_iters: int = 0  # FITC likelihood iterations moving the pseudo-inputs; 0: random subset
     policy_restarts: int = 1  # fresh controllers (Eq. 4-1) tried when the optimised one predicts ...
@@ -392,6 +394,8 @@ class LearningSettings:
               f"must be one of {', '.join(POLICY_INPUT_NOISE)}")
         check(self.policy_optimizer in POLICY_OPTIMIZERS, "policy_optimizer",
               f"must be one of {', '.join(POLICY_OPTIMIZERS)}")
+        check(math.isfinite(self.policy_jitter) and self.policy_jitter >= 0, "policy_jitter",
+              "must be a finite number >= 0")
         check(self.pseudo_input_iters >= 0, "pseudo_input_iters", "must be >= 0")
         check(self.policy_restarts >= 0, "policy_restarts", "must be >= 0")
         check(0 < self.restart_above <= 1, "restart_above", "must be in (0, 1] (a fraction of the cost's maximum)")

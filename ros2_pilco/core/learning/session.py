@@ -55,7 +55,7 @@ def measurement_noise(scn: Scenario) -> tuple[NoiseModel, NoiseSchedule | None]:
 
 def rollout_spec(scn: Scenario) -> RolloutSpec:
     u_max = (float(scn.controller.u_max),) * scn.control_dim
-    return RolloutSpec(state_layout(scn), u_max, cost_spec(scn), int(scn.horizon))
+    return RolloutSpec(state_layout(scn), u_max, cost_spec(scn), int(scn.horizon), float(scn.learning.policy_jitter))
 
 
 def policy_input_variance(scn: Scenario, sigma_pi: float) -> np.ndarray | None:

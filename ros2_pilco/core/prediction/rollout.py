@@ -40,6 +40,9 @@ class RolloutSpec:
     u_max: tuple[float, ...]
     cost: CostSpec
     horizon: int
+    # added to the controller's action variance before the saturation; the PILCO toolbox's
+    # gp2.m adds 1e-6 "for numerical reasons" (learning.policy_jitter)
+    action_jitter: float = 0.0
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -48,6 +51,8 @@ class RolloutSpec:
             raise ValueError(f"u_max must be positive and finite per action, got {self.u_max}")
         if self.cost.state_dim != self.layout.state_dim:
             raise ValueError(f"cost expects state dim {self.cost.state_dim}, layout has {self.layout.state_dim}")
+        if not (self.action_jitter >= 0 and np.isfinite(self.action_jitter)):
+            raise ValueError(f"action_jitter must be finite and >= 0, got {self.action_jitter}")
 
     @property
     def action_dim(self) -> int:
@@ -91,7 +96,8 @@ def state_action(m: Array, s: Array, policy: controllers.ControllerParams, spec:
     _, szn = augment(m, s + xp.diag(noise), lay.angle_idx)  # the measured state
     # controller on the measured features, then saturation (Eqs. (3-32), (3-54)-(3-66))
     pi = controllers.moments(policy, mz[fi], szn[fi][:, fi])
-    u = saturation_moments(pi.mean, pi.cov, xp.asarray(spec.u_max))
+    cov = pi.cov + spec.action_jitter * xp.eye(spec.action_dim) if spec.action_jitter else pi.cov
+    u = saturation_moments(pi.mean, cov, xp.asarray(spec.u_max))
     q = sz[:, fi] @ (pi.io @ u.io)  # cov[z, u], Eq. (3-65)
     return xp.concatenate([mz, u.mean]), _block(sz, q, u.cov, xp)
 
