@@ -27,17 +27,16 @@ def effect(directory: Path) -> list[dict[str, float | int | str]]:
     import jax.numpy as jnp
 
     from ros2_pilco.core.config.scenario import Scenario
-    from ros2_pilco.core.learning.offline import load_model
     from ros2_pilco.core.learning.session import initial_policy, rollout_spec
     from ros2_pilco.core.policy import controllers
-    from ros2_pilco.core.policy.deployable import Policy
     from ros2_pilco.core.prediction.rollout import expected_return
-    from ros2_pilco.core.storage.persistence import load_artifact
+    from ros2_pilco.experiments.common import learned_from_bundle
 
-    rec = json.loads((directory / "learn.json").read_text())
+    bundle = {p.name: p.read_bytes() for p in directory.iterdir() if p.is_file()}
+    rec, controller = json.loads(bundle["learn.json"]), learned_from_bundle(directory.name, bundle)
     scn = Scenario.from_dict(rec["scenario"])
-    model, m0, s0 = load_model(directory / "model.npz"), scn.initial_state.mu0, scn.initial_state.sigma0
-    learned = Policy.from_arrays(*load_artifact(directory / "policy.npz", "policy")).params
+    model, m0, s0 = controller.model, scn.initial_state.mu0, scn.initial_state.sigma0
+    learned = controller.policy.params
     fresh = initial_policy(scn, np.random.default_rng(rec["seed"])).params
     rows = []
     for which, params in (("learned", learned), ("fresh", fresh)):

@@ -20,7 +20,7 @@ from ros2_pilco.core.policy import controllers  # noqa: E402
 from ros2_pilco.core.policy import search as policy_search  # noqa: E402
 from ros2_pilco.core.policy.search import optimise_policy  # noqa: E402
 from ros2_pilco.core.prediction.rollout import expected_return, observation_variance, propagate, rollout, state_action  # noqa: E402
-from ros2_pilco.core.prediction.trig import augment_point  # noqa: E402
+from ros2_pilco.core.prediction.trig import augment, augment_point  # noqa: E402
 
 
 def _cartpole_model(rng, n=60, noise=1e-3):
@@ -201,7 +201,6 @@ def test_the_jitter_is_added_to_the_action_variance_before_the_saturation():
     policy = session.policy.params
     mean, cov = state_action(m, s, policy, jittered, noise)
     lay = session.spec.layout
-    from ros2_pilco.core.prediction.trig import augment
     mz, _ = augment(m, s, lay.angle_idx)
     _, szn = augment(m, s + np.diag(noise), lay.angle_idx)
     pi = controllers.moments(policy, mz[lay.feature_idx], szn[lay.feature_idx][:, lay.feature_idx])
