@@ -204,8 +204,8 @@ class BridgeNode(Node):
         # A coroutine callback holds its group until it returns: the reset (and the homing client
         # it awaits) is in a group of its own, so the robot side never waits for it.
         io, srv = MutuallyExclusiveCallbackGroup(), ReentrantCallbackGroup()
-        self.pub_state = self.create_publisher(JointState, "joint_states", conv.RECORD_QOS)
-        self.pub_index = self.create_publisher(UInt64MultiArray, "plant/sample_index", conv.SENSOR_QOS)
+        self.pub_state = self.create_publisher(JointState, "joint_states", conv.STATE_WRITER_QOS)
+        self.pub_index = self.create_publisher(UInt64MultiArray, "plant/sample_index", conv.STATE_WRITER_QOS)
         self.pub_robot = self.create_publisher(Float64MultiArray, v["robot.command_topic"], conv.ROBOT_COMMAND_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", conv.STATUS_QOS)
         self.create_subscription(JointState, v["robot.state_topic"], self._on_robot_state, conv.ROBOT_STATE_QOS,

@@ -57,10 +57,17 @@ from ros2_pilco.core.storage.persistence import FORMAT_VERSION
 #: Measured-state and command streams: reliable (lockstep must not lose a command), depth 10.
 SENSOR_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
-#: The plant's ``joint_states`` writer and the learner's recording reader: deep queues, so a
-#: briefly busy reader drops nothing and a sample lost in transport can still be resent.
+#: The learner's recording reader of ``joint_states``: a deep queue, so a briefly busy reader
+#: drops nothing.
 RECORD_QOS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+#: The plant's and the bridge's state streams (``joint_states``, ``ground_truth``,
+#: ``plant/sample_index``) as written: reliable and transient local with the last 1000 samples,
+#: so a reader that asks for transient local on joining (the MCAP recorder, ``ros2 bag record``)
+#: still receives the run from its first sample when it joins after the plant started. Volatile
+#: readers (controller, monitor, learner) match it and receive only what is new.
+STATE_WRITER_QOS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Policy and model: the last one is kept for late joiners (transient local, depth 1).
 LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)

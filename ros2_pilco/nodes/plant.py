@@ -132,9 +132,9 @@ class PlantNode(Node):
         seeds = np.random.SeedSequence(v["seed"]).spawn(2)
         self.rng_x0, self.rng_noise = (np.random.default_rng(s) for s in seeds)
 
-        self.pub_state = self.create_publisher(JointState, "joint_states", conv.RECORD_QOS)
-        self.pub_truth = self.create_publisher(JointState, "ground_truth", conv.SENSOR_QOS)
-        self.pub_index = self.create_publisher(UInt64MultiArray, "~/sample_index", conv.SENSOR_QOS)
+        self.pub_state = self.create_publisher(JointState, "joint_states", conv.STATE_WRITER_QOS)
+        self.pub_truth = self.create_publisher(JointState, "ground_truth", conv.STATE_WRITER_QOS)
+        self.pub_index = self.create_publisher(UInt64MultiArray, "~/sample_index", conv.STATE_WRITER_QOS)
         self.pub_clock = self.create_publisher(Clock, "/clock", conv.CLOCK_QOS) if v["publish_clock"] else None
         self.create_subscription(Float64MultiArray, "effort_command", self._on_command, conv.SENSOR_QOS)
         self.create_service(ResetEpisode, "~/reset", self._on_reset)

@@ -1,5 +1,6 @@
 """`ros2-pilco record` over real DDS: a lockstep run recorded to MCAP and read back by an independent
-reader (mcap + mcap-ros2-support), a recorder killed with kill -9, and `ros2-pilco plot`."""
+reader (mcap + mcap-ros2-support), a recorder killed with kill -9, a recorder started after the plant,
+and `ros2-pilco plot`."""
 
 from __future__ import annotations
 
@@ -82,16 +83,16 @@ def test_a_recorded_lockstep_run_reads_back_with_every_topic_and_custom_type(ros
     by_topic = {c.topic: counts.get(cid, 0) for cid, c in summary.channels.items()}
     assert all(by_topic[t] == len(msgs[t]) for t in msgs), "statistics agree with the messages"
 
-    # every sample from the first one recorded to the last: contiguous, up to the plant's last sample
-    # index on all three streams (each stream's recording starts when its publisher was discovered)
+    # every sample from the plant's first to its last on all three streams: the recorder joins after
+    # the plant has started, and the streams' transient-local history hands it the samples before
     index = [int(d.data[0]) for _, d in msgs[f"{NS}/plant/sample_index"]]
-    assert index == list(range(index[0], index[-1] + 1)), "no sample index missing"
+    assert index == list(range(0, index[-1] + 1)), "no sample index missing, from the first"
     dt_ns = int(msgs[f"{NS}/plant/sample_index"][-1][1].data[2]) // index[-1]
     for topic in ("joint_states", "ground_truth"):
         stamps = [_stamp(d) for _, d in msgs[f"{NS}/{topic}"]]
         first, last = stamps[0] // dt_ns, stamps[-1] // dt_ns
         assert stamps == [k * dt_ns for k in range(first, last + 1)], f"{topic}: a sample is missing"
-        assert last == index[-1] and first <= index[0] + 5, (topic, first, last, index[0])
+        assert first == 0 and last == index[-1], (topic, first, last)
         assert by_topic[f"{NS}/{topic}"] == index[-1] - first + 1
     stamps = [_stamp(d) for _, d in msgs[f"{NS}/joint_states"]]
     # what the test's own subscriber received is all in the recording
@@ -178,3 +179,28 @@ def test_a_recorder_killed_with_kill_9_leaves_a_readable_file(ros, tmp_path):
         channels = reader.get_summary().channels
         js = next(cid for cid, c in channels.items() if c.topic == f"{NS}/joint_states")
         assert counts[js] == len(recorded)
+
+
+def test_a_recorder_started_after_the_plant_records_the_run_from_its_first_sample(ros, tmp_path):
+    from tests.ros.node_helpers import start_node
+
+    index = ros.subscribe(UInt64MultiArray, f"{NS}/plant/sample_index", 10000)
+    plant = start_node(ros, "plant", params={"real_time_factor": 5.0})
+    index.wait_for(300, timeout=120)  # the plant is well under way, not yet 1000 samples
+    out = tmp_path / "late.mcap"
+    rec = ros.start("recorder", "ros2-pilco", "record", "-o", str(out))
+    wait_until(lambda: all(f"recording {NS}/{t} " in rec.output() for t in ("joint_states", "plant/sample_index")),
+               60, "recorder subscribed to the plant")
+    seen = len(index)
+    index.wait_for(seen + 50, timeout=60)
+    assert rec.stop(signal.SIGINT) == 0, rec.output()[-2000:]
+    assert plant.stop() == 0
+
+    _, msgs = read_independently(out)
+    recorded = [int(d.data[0]) for _, d in msgs[f"{NS}/plant/sample_index"]]
+    assert recorded[0] == 0 and recorded == list(range(len(recorded))), recorded[:5]
+    assert len(recorded) >= seen, (len(recorded), seen)
+    stamps = [_stamp(d) for _, d in msgs[f"{NS}/joint_states"]]
+    assert len(stamps) >= seen and stamps == sorted(stamps) and len(set(np.diff(stamps))) == 1
+    by_k = {int(d.data[0]): int(d.data[2]) for _, d in msgs[f"{NS}/plant/sample_index"]}
+    assert stamps[0] == by_k[0], "joint_states starts at the plant's first sample too"
