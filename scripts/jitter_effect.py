@@ -31,8 +31,9 @@ def effect(directory: Path) -> list[dict[str, float | int | str]]:
     from ros2_pilco.core.policy import controllers
     from ros2_pilco.core.prediction.rollout import expected_return
     from ros2_pilco.experiments.common import learned_from_bundle
+    from ros2_pilco.experiments.executor import read_bundle
 
-    bundle = {p.name: p.read_bytes() for p in directory.iterdir() if p.is_file()}
+    bundle = read_bundle(directory)
     rec, controller = json.loads(bundle["learn.json"]), learned_from_bundle(directory.name, bundle)
     scn = Scenario.from_dict(rec["scenario"])
     model, m0, s0 = controller.model, scn.initial_state.mu0, scn.initial_state.sigma0

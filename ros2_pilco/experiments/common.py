@@ -44,7 +44,7 @@ from ros2_pilco.core.sim.system import SimulatedSystem
 from ros2_pilco.core.storage.dataset import Dataset
 from ros2_pilco.core.storage.persistence import atomic_write_bytes, load_artifact, load_dataset, save_dataset
 from ros2_pilco.core.storage.provenance import versions
-from ros2_pilco.experiments.executor import Results, Task, ci95, executor_note
+from ros2_pilco.experiments.executor import Results, Task, ci95, executor_note, read_bundle
 
 log = logging.getLogger(__name__)
 
@@ -183,7 +183,7 @@ def learn_controller(tag: str, scn: Scenario, seed: int, progress: Progress = pr
             "tag": tag, "seed": seed, "scenario": scn.to_dict(), "records": records,
             "hyper": {k: np.asarray(v).tolist() for k, v in session.hyper._asdict().items()},
             "predicted_mean": pred.tolist(), "wall_seconds": time.perf_counter() - start})
-        return {p.name: p.read_bytes() for p in sorted(d.iterdir()) if p.is_file()}
+        return read_bundle(d)
 
 
 def learned_from_bundle(tag: str, bundle: dict[str, bytes], fresh: bool = False) -> Learned:

@@ -135,6 +135,12 @@ class UnitStore:
         return value
 
 
+def read_bundle(directory: Path) -> dict[str, bytes]:
+    """A learned controller's file bundle: every file of ``directory`` by name, hidden ones
+    (claims, half-written temporaries) left out."""
+    return {p.name: p.read_bytes() for p in sorted(directory.iterdir()) if p.is_file() and not p.name.startswith(".")}
+
+
 class ControllerStore:
     """``<out>/policies/<tag>/``: the files of a learned controller (``learn.json`` written last)."""
 
@@ -150,8 +156,7 @@ class ControllerStore:
         return (self.dir / key / self.DONE).exists()
 
     def load(self, key: str) -> dict[str, bytes]:
-        d = self.dir / key
-        return {p.name: p.read_bytes() for p in sorted(d.iterdir()) if p.is_file() and not p.name.startswith(".")}
+        return read_bundle(self.dir / key)
 
     def seconds(self, key: str) -> float | None:
         try:
