@@ -21,7 +21,7 @@ from std_msgs.msg import UInt64MultiArray
 
 from ros2_pilco.nodes import conversions as conv
 from tests.ros.harness import wait_until
-from tests.ros.node_helpers import NS, second_order_scenario
+from tests.ros.node_helpers import NS, second_order_scenario, start_node
 
 EXPECTED_TYPES = {
     f"{NS}/joint_states": "sensor_msgs/msg/JointState",
@@ -141,8 +141,6 @@ def test_a_recorder_killed_with_kill_9_leaves_a_readable_file(ros, tmp_path):
     rec = ros.start("recorder", "ros2-pilco", "record", "-o", str(out), "--flush-period", "0.5")
     wait_until(lambda: "recording every topic" in rec.output(), 30, "recorder up")
     states = ros.subscribe(JointState, f"{NS}/joint_states", conv.RECORD_QOS)
-    from tests.ros.node_helpers import start_node
-
     plant = start_node(ros, "plant", params={"real_time_factor": 5.0})
     wait_until(lambda: f"recording {NS}/joint_states " in rec.output(), 60, "recorder subscribed to the plant")
     states.wait_for(len(states) + 100, timeout=60)
@@ -182,11 +180,11 @@ def test_a_recorder_killed_with_kill_9_leaves_a_readable_file(ros, tmp_path):
 
 
 def test_a_recorder_started_after_the_plant_records_the_run_from_its_first_sample(ros, tmp_path):
-    from tests.ros.node_helpers import start_node
-
     index = ros.subscribe(UInt64MultiArray, f"{NS}/plant/sample_index", 10000)
-    plant = start_node(ros, "plant", params={"real_time_factor": 5.0})
-    index.wait_for(300, timeout=120)  # the plant is well under way, not yet 1000 samples
+    # 100 samples late, and 900 samples (45 s at 20 samples/s) of the history's depth to spare for
+    # the recorder's start-up on a busy machine
+    plant = start_node(ros, "plant", params={"real_time_factor": 2.0})
+    index.wait_for(100, timeout=120)
     out = tmp_path / "late.mcap"
     rec = ros.start("recorder", "ros2-pilco", "record", "-o", str(out))
     wait_until(lambda: all(f"recording {NS}/{t} " in rec.output() for t in ("joint_states", "plant/sample_index")),
@@ -198,7 +196,7 @@ def test_a_recorder_started_after_the_plant_records_the_run_from_its_first_sampl
 
     _, msgs = read_independently(out)
     recorded = [int(d.data[0]) for _, d in msgs[f"{NS}/plant/sample_index"]]
-    assert recorded[0] == 0 and recorded == list(range(len(recorded))), recorded[:5]
+    assert recorded[0] == 0 and recorded == list(range(len(recorded))), (recorded[:5], rec.output()[-2000:])
     assert len(recorded) >= seen, (len(recorded), seen)
     stamps = [_stamp(d) for _, d in msgs[f"{NS}/joint_states"]]
     assert len(stamps) >= seen and stamps == sorted(stamps) and len(set(np.diff(stamps))) == 1
