@@ -10,7 +10,10 @@ Fig. 7-6: mean total cost over N trials per noise σ ∈ {0.01, ..., 0.1} of
     for a GP controller is a different function (β of Eq. (3-49) changes).
 Fig. 7-7: learning curves (total cost per trial) at σ = σ_ε,π = 0.04 with 0, 1 or 2 of
 the two initialisation trials run with the old controller (0: random input and a fresh
-policy, no prior knowledge; 1, 2: the old policy also starts the optimisation).
+policy, no prior knowledge; 1, 2: the old policy also starts the optimisation); per curve
+its best policy cost and the policy trials it needs to come within 10 % of it.
+Section 7-1: at every σ of the grid the zero-input variance trial alone gives σ̂ (Eq. (7-5);
+the thesis's 0.0203 at σ = 0.02), whether or not that σ gets a relearning session.
 
 The σ = 0.01 PILCO controller is the one of the noise studies (shared through
 ``<out>/policies``). Every relearning session and evaluation is one unit
@@ -28,7 +31,15 @@ import numpy as np
 from ros2_pilco.core.backend import enable_jax_x64
 from ros2_pilco.core.config.scenario import Scenario
 from ros2_pilco.core.learning.offline import TrialLog
-from ros2_pilco.core.learning.runner import Outcome, SessionRequest, SessionRunner, SessionSettings, SessionStart
+from ros2_pilco.core.learning.runner import (
+    Outcome,
+    SessionRequest,
+    SessionRunner,
+    SessionSettings,
+    SessionStart,
+    measured_sigma,
+    variance_spec,
+)
 from ros2_pilco.core.learning.session import initial_policy
 from ros2_pilco.core.sim.noise import NoiseSchedule
 from ros2_pilco.core.sim.system import SimulatedSystem
@@ -58,6 +69,7 @@ CURVE_SIGMA = 0.04  # Fig. 7-7: the noise changes from 0.01² to 0.04²
 WARM_STARTS = (0, 1, 2)  # initialisation trials run with the old controller (Fig. 7-7)
 INIT_TRIALS = 2  # "The first two trials are initialization trials" (Fig. 7-7)
 RELEARN_ITERATIONS = 8
+NEAR_BEST = 0.1  # Fig. 7-7 convergence: policy trials until the cost is within 10 % of the session's best
 PROCEDURE = 7  # in every cache key: bump when a change alters the results
 QUICK_VARIANCE_TRIAL = 10.0  # s of zero input in quick mode (full: the scenario's 50 s)
 
@@ -85,11 +97,27 @@ def kept_data(base: Learned, scn: Scenario) -> Dataset | None:
     return base.dataset.select_trials(base.dataset.trial_ids)
 
 
+def _point_world(scn: Scenario, sigma: float, seed: int) -> tuple[np.random.Generator, SimulatedSystem]:
+    """The generator and simulated cart-pole of one (σ, seed) point: its variance trial is
+    the first trial on this system, so every unit of the point measures the same σ̂."""
+    rng = np.random.default_rng([seed, int(round(sigma * 1e4)), 76])
+    return rng, SimulatedSystem(scn, np.random.default_rng(rng.integers(2**63)),
+                                schedule=NoiseSchedule.constant(sigma))
+
+
+def variance_point(base: Learned, scn: Scenario, sigma: float, seed: int, *, duration: float) -> dict[str, Any]:
+    """The zero-input variance trial at σ alone and its σ̂ by Eq. (7-5) under the old model
+    (Section 7-1: σ = 0.02 gives σ̂ = 0.0203 in the thesis); the same trial the A-PILCO
+    relearning session at this point starts with."""
+    _, system = _point_world(scn, sigma, seed)
+    sigma_hat, raw = measured_sigma(scn, base.model, system.run_trial(variance_spec(scn, duration)))
+    return {"sigma": sigma, "seed": seed, "sigma_hat": sigma_hat, "sigma_hat_raw_fluctuation": raw}
+
+
 def apilco_point(base: Learned, scn: Scenario, sigma: float, seed: int, *, trials: int, iterations: int,
                  duration: float, progress: Progress) -> dict[str, Any]:
     """Variance trial at σ, relearn with σ_ε,π = σ̂ from the old policy, evaluate at σ."""
-    rng = np.random.default_rng([seed, int(round(sigma * 1e4)), 76])
-    system = SimulatedSystem(scn, np.random.default_rng(rng.integers(2**63)), schedule=NoiseSchedule.constant(sigma))
+    rng, system = _point_world(scn, sigma, seed)
     tag = f"[{NAME} sigma {sigma:g} seed {seed}]"
     progress(f"{tag} variance trial, then relearning {iterations} iterations")
     request = SessionRequest(warm_start_trials=scn.apilco.warm_start_trials, variance_trial=True)
@@ -124,6 +152,12 @@ def warm_start_curve(base: Learned, scn: Scenario, warm: int, seed: int, *, iter
             "kinds": [r["kind"] for r in records], "solved": [bool(r["solved"]) for r in records]}
 
 
+def variance_unit(tag: str, scn: Scenario, sigma: float, seed: int, duration: float,
+                  controller: dict[str, bytes]) -> dict[str, Any]:
+    """:func:`variance_point` as a task."""
+    return variance_point(learned_from_bundle(tag, controller), scn, sigma, seed, duration=duration)
+
+
 def apilco_unit(tag: str, scn: Scenario, sigma: float, seed: int, trials: int, iterations: int, duration: float,
                 controller: dict[str, bytes], progress: Progress = print) -> dict[str, Any]:
     """:func:`apilco_point` as a task (``controller``: the base controller's bundle)."""
@@ -136,6 +170,14 @@ def curve_unit(tag: str, scn: Scenario, warm: int, seed: int, iterations: int, c
     """:func:`warm_start_curve` as a task."""
     return warm_start_curve(learned_from_bundle(tag, controller), scn, warm, seed, iterations=iterations,
                             progress=progress)
+
+
+def trials_to_near_best(costs: Sequence[float], kinds: Sequence[str], within: float = NEAR_BEST) -> int:
+    """How many policy trials a Fig. 7-7 session needs until a trial's cost is first within
+    ``within`` (a fraction) of the session's best policy cost: its speed of convergence."""
+    policy = [c for c, k in zip(costs, kinds) if k == "policy"]
+    bound = min(policy) * (1.0 + within)
+    return next(i for i, c in enumerate(policy, 1) if c <= bound)
 
 
 def _pool(units: list[dict[str, Any]]) -> dict[str, Any]:
@@ -183,7 +225,7 @@ def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario
     relearn = (f"it{iterations}/vt{duration:g}/w{scn.apilco.warm_start_trials}/c{scn.apilco.confirm_trials}"
                + ("/keep" if scn.apilco.keep_data else "")
                + (f"/f{scn.apilco.relearn_fresh_starts}" if scn.apilco.relearn_fresh_starts else ""))
-    pkeys, akeys, ckeys = {}, {}, {}
+    pkeys, akeys, ckeys, vkeys = {}, {}, {}, {}
     for sigma in grid:
         for seed in seeds:
             tag = ctrl[(BASE_SIGMA, seed)].key
@@ -191,6 +233,9 @@ def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario
             k = pkeys[(sigma, seed)] = f"{NAME}/pilco/{key}"
             tasks.append(Task(k, evaluate_learned, (tag, sigma, trials, EVAL_SEED + seed, scn, False),
                               deps={"controller": tag}, label=f"PILCO {tag} at sigma {sigma:g}"))
+            k = vkeys[(sigma, seed)] = f"{NAME}/variance/v{PROCEDURE}/{tag}/sigma{sigma:g}/vt{duration:g}"
+            tasks.append(Task(k, variance_unit, (tag, scn, sigma, seed, duration), deps={"controller": tag},
+                              label=f"variance trial {tag} at sigma {sigma:g}"))
             if sigma in apilco_sigmas:
                 k = akeys[(sigma, seed)] = f"{NAME}/apilco/{key}/{relearn}"
                 tasks.append(Task(k, apilco_unit, (tag, scn, sigma, seed, trials, iterations, duration),
@@ -213,8 +258,12 @@ def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario
         rows += [("fig7-6", "apilco", sigma, seed, u["mean"], f"sigma_hat={u['sigma_hat']:.5f}")
                  for seed, u in zip(seeds, apilco)]
         p = _pool(pilco)
-        point: dict[str, Any] = {"sigma": sigma, "pilco": p, "apilco": None}
-        line = f"[{NAME}] sigma {sigma:g}: PILCO {p['mean']:.3f} ± {p['sem']:.3f}"
+        vt = [res[vkeys[(sigma, seed)]]["sigma_hat"] for seed in seeds]
+        point: dict[str, Any] = {"sigma": sigma, "pilco": p, "apilco": None,
+                                 "variance_trial_sigma_hat": float(np.mean(vt)),
+                                 "variance_trial_sigma_hat_per_seed": vt}
+        line = (f"[{NAME}] sigma {sigma:g}: variance trial sigma_hat {np.mean(vt):.4f}, "
+                f"PILCO {p['mean']:.3f} ± {p['sem']:.3f}")
         if apilco:
             a = _pool(apilco)
             point.update(apilco=a, sigma_hat=float(np.mean([u["sigma_hat"] for u in apilco])),
@@ -233,11 +282,14 @@ def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario
                  enumerate(zip(c["costs"], c["kinds"]))]
         mean_curve = np.mean([c["costs"] for c in curves], axis=0)
         best = [min(v for v, k in zip(c["costs"], c["kinds"]) if k == "policy") for c in curves]
+        near = [trials_to_near_best(c["costs"], c["kinds"]) for c in curves]
         fig7.append({"warm_start": warm, "kinds": curves[0]["kinds"], "mean_curve": mean_curve.tolist(),
                      "costs_per_seed": {str(c["seed"]): c["costs"] for c in curves},
                      "best_policy_cost": float(min(v for v, k in zip(mean_curve, curves[0]["kinds"])
                                                    if k == "policy")),
                      "best_policy_cost_per_seed": best,
+                     "policy_trials_to_near_best": float(np.mean(near)),
+                     "policy_trials_to_near_best_per_seed": near,
                      "best_policy_cost_across_seeds": seed_summary([{"mean": b, "solved_fraction": 0.0}
                                                                     for b in best])})
         progress(f"[{NAME}] fig 7-7, {warm} warm-start trial(s): total cost per trial "

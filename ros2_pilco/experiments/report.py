@@ -68,7 +68,11 @@ THESIS: dict[str, dict[str, Any]] = {
         "A-PILCO − PILCO at σ = 0.08": "< 0",
         "fraction of σ > 0.01 where A-PILCO beats PILCO": 1.0,
         "variance-trial σ̂ at true σ = 0.02": 0.0203,
-        "Fig. 7-7 best policy cost (0 / 1 / 2 warm-start trials)": "same value; fewer iterations with warm starts",
+        **{f"Fig. 7-7 best policy cost, {w} warm-start trial{'s' if w != 1 else ''}": "the same for 0, 1 and 2"
+           for w in (0, 1, 2)},
+        "Fig. 7-7 best policy cost, 2 minus 0 warm-start trials": "≈ 0 (the same value)",
+        **{f"Fig. 7-7 policy trials to within 10 % of the best, {w} warm-start trial{'s' if w != 1 else ''}":
+           "fewer with more warm starts" for w in (0, 1, 2)},
     },
     "gp-training-scaling": {  # Section 5-1-1 / 8-1-2
         "largest multi-process time reduction [%]": "up to 40",
@@ -142,7 +146,18 @@ def _fig76_gap(s: dict, sigma: float) -> float | None:
 
 
 def _sigma_hat(s: dict, sigma: float) -> float | None:
-    return next((r.get("sigma_hat") for r in s.get("fig7_6", []) if np.isclose(r["sigma"], sigma)), None)
+    """σ̂ of the variance trial at σ: the trial alone (every σ), else the relearning session's."""
+    r = next((r for r in s.get("fig7_6", []) if np.isclose(r["sigma"], sigma)), {})
+    return r.get("variance_trial_sigma_hat", r.get("sigma_hat"))
+
+
+def _fig77(s: dict, warm: int, key: str) -> float | None:
+    return next((r.get(key) for r in s.get("fig7_7", []) if r["warm_start"] == warm), None)
+
+
+def _fig77_gap(s: dict, a: int, b: int) -> float | None:
+    x, y = _fig77(s, a, "best_policy_cost"), _fig77(s, b, "best_policy_cost")
+    return x - y if x is not None and y is not None else None
 
 
 def _trend_text(t: dict | None) -> str | None:
@@ -196,8 +211,11 @@ OURS: dict[str, dict[str, Callable[[dict], Any]]] = {
         **{f"A-PILCO − PILCO at σ = {sigma:g}": (lambda s, sg=sigma: _fig76_gap(s, sg)) for sigma in (0.04, 0.08)},
         "fraction of σ > 0.01 where A-PILCO beats PILCO": lambda s: s.get("apilco_better_fraction"),
         "variance-trial σ̂ at true σ = 0.02": lambda s: _sigma_hat(s, 0.02),
-        "Fig. 7-7 best policy cost (0 / 1 / 2 warm-start trials)": lambda s: " / ".join(
-            f"{r['best_policy_cost']:.2f}" for r in s.get("fig7_7", [])) or None,
+        **{f"Fig. 7-7 best policy cost, {w} warm-start trial{'s' if w != 1 else ''}":
+           (lambda s, w=w: _fig77(s, w, "best_policy_cost")) for w in (0, 1, 2)},
+        "Fig. 7-7 best policy cost, 2 minus 0 warm-start trials": lambda s: _fig77_gap(s, 2, 0),
+        **{f"Fig. 7-7 policy trials to within 10 % of the best, {w} warm-start trial{'s' if w != 1 else ''}":
+           (lambda s, w=w: _fig77(s, w, "policy_trials_to_near_best")) for w in (0, 1, 2)},
     },
     "gp-training-scaling": {
         "largest multi-process time reduction [%]": lambda s: max(
@@ -249,12 +267,17 @@ def seed_views(s: dict) -> list[dict]:
                     if r.get("apilco"):
                         r2["apilco"] = dict(r["apilco"], mean=r["apilco"]["per_seed_mean"][i])
                         r2["sigma_hat"] = r["sigma_hat_per_seed"][i]
+                    if "variance_trial_sigma_hat_per_seed" in r:
+                        r2["variance_trial_sigma_hat"] = r["variance_trial_sigma_hat_per_seed"][i]
                     fig.append(r2)
                 v["fig7_6"] = fig
                 changed = [r for r in fig if r["sigma"] > 0.01 and r.get("apilco")]
                 v["apilco_better_fraction"] = (float(np.mean([r["apilco"]["mean"] < r["pilco"]["mean"]
                                                               for r in changed])) if changed else None)
-                v["fig7_7"] = [dict(r, best_policy_cost=r["best_policy_cost_per_seed"][i]) for r in s.get("fig7_7", [])]
+                v["fig7_7"] = [dict(r, best_policy_cost=r["best_policy_cost_per_seed"][i],
+                                    policy_trials_to_near_best=r.get("policy_trials_to_near_best_per_seed",
+                                                                     [None] * len(seeds))[i])
+                               for r in s.get("fig7_7", [])]
             elif name == "controller-choice":
                 runs = [r for r in s["runs"] if r["seed"] == seed]
                 v["runs"] = runs

@@ -17,10 +17,10 @@ from pathlib import Path
 import pytest
 
 # the quick study with short policy searches (the tests compare runs, not costs): 1 learned
-# controller, 4 PILCO evaluations, 1 relearning session, 2 Fig. 7-7 curves
+# controller, 4 PILCO evaluations, 4 variance trials, 1 relearning session, 2 Fig. 7-7 curves
 STUDY = ["experiment", "apilco-vs-pilco", "--quick", "--seeds", "3", "--warm-starts", "0", "2",
          "--set", "learning.policy_iters=15", "--set", "learning.gp_train_iters=20"]
-TASKS = 8
+TASKS = 12
 
 
 def _env(jax_cache):

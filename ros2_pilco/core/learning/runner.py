@@ -79,6 +79,21 @@ class Trial:
     info: dict[str, Any] = field(default_factory=dict)
 
 
+def variance_spec(scn: Scenario, seconds: float) -> TrialSpec:
+    """The zero-input variance trial of ``seconds`` (at least one tracker window, Section 7-1)."""
+    return TrialSpec("variance", max(scn.apilco.window, int(round(seconds / scn.dt))))
+
+
+def measured_sigma(scn: Scenario, model: GPPosterior, trial: Trial) -> tuple[float, float]:
+    """σ̂ of a variance trial by Eq. (7-5): the weighted variance of the one-step residuals
+    under ``model`` (normalised by the model's gain); and the σ the raw fluctuation of the
+    measurements alone would give (what a model-free estimate would say)."""
+    y, u = trial.observations, trial.actions
+    _, res, gain = one_step(model, state_layout(scn), y[:-1], u, y[1:])
+    w = scn.apilco.weights
+    return float(estimate_sigma(normalised(res, gain), w)), float(estimate_sigma(y - y.mean(0), w))
+
+
 class TrialRunner(Protocol):
     def run_trial(self, spec: TrialSpec) -> Trial: ...
 
@@ -320,8 +335,7 @@ class SessionRunner:
         replayed = next((d for d in s.replay if d.kind == "variance"), None)
         if replayed is not None:
             return replayed.sigma_estimate
-        steps = max(self.scn.apilco.window, int(round(self.settings.variance_trial_seconds / self.scn.dt)))
-        spec = TrialSpec("variance", steps)
+        spec = variance_spec(self.scn, self.settings.variance_trial_seconds)
         self._should_stop()
         self.hooks.phase(s.number, "variance_trial", s.index)
         trial = self.world.run_trial(spec)
@@ -329,11 +343,7 @@ class SessionRunner:
         if start.model is None:
             log.warning("variance trial without a model at hand: no sigma estimate")
         else:
-            y, u = trial.observations, trial.actions
-            _, res, gain = one_step(start.model, state_layout(self.scn), y[:-1], u, y[1:])
-            w = self.scn.apilco.weights
-            sigma = estimate_sigma(normalised(res, gain), w)
-            raw = estimate_sigma(y - y.mean(0), w)  # what the fluctuation alone would say
+            sigma, raw = measured_sigma(self.scn, start.model, trial)
         sigma_pi = float("nan") if start.policy is None else start.policy.sigma_pi
         rec = trial_record(self.scn, spec, trial, s.index, sigma_pi, 0)
         if sigma is not None:
