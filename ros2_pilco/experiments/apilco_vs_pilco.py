@@ -11,7 +11,8 @@ Fig. 7-6: mean total cost over N trials per noise σ ∈ {0.01, ..., 0.1} of
 Fig. 7-7: learning curves (total cost per trial) at σ = σ_ε,π = 0.04 with 0, 1 or 2 of
 the two initialisation trials run with the old controller (0: random input and a fresh
 policy, no prior knowledge; 1, 2: the old policy also starts the optimisation); per curve
-its best policy cost and the policy trials it needs to come within 10 % of it.
+its best policy cost ("the solution converges to the same value") and the mean cost of its
+policy trials (low when the curve comes down in few iterations and stays down).
 Section 7-1: at every σ of the grid the zero-input variance trial alone gives σ̂ (Eq. (7-5);
 the thesis's 0.0203 at σ = 0.02), whether or not that σ gets a relearning session.
 
@@ -69,7 +70,6 @@ CURVE_SIGMA = 0.04  # Fig. 7-7: the noise changes from 0.01² to 0.04²
 WARM_STARTS = (0, 1, 2)  # initialisation trials run with the old controller (Fig. 7-7)
 INIT_TRIALS = 2  # "The first two trials are initialization trials" (Fig. 7-7)
 RELEARN_ITERATIONS = 8
-NEAR_BEST = 0.1  # Fig. 7-7 convergence: policy trials until the cost is within 10 % of the session's best
 PROCEDURE = 7  # in every cache key: bump when a change alters the results
 QUICK_VARIANCE_TRIAL = 10.0  # s of zero input in quick mode (full: the scenario's 50 s)
 
@@ -170,14 +170,6 @@ def curve_unit(tag: str, scn: Scenario, warm: int, seed: int, iterations: int, c
     """:func:`warm_start_curve` as a task."""
     return warm_start_curve(learned_from_bundle(tag, controller), scn, warm, seed, iterations=iterations,
                             progress=progress)
-
-
-def trials_to_near_best(costs: Sequence[float], kinds: Sequence[str], within: float = NEAR_BEST) -> int:
-    """How many policy trials a Fig. 7-7 session needs until a trial's cost is first within
-    ``within`` (a fraction) of the session's best policy cost: its speed of convergence."""
-    policy = [c for c, k in zip(costs, kinds) if k == "policy"]
-    bound = min(policy) * (1.0 + within)
-    return next(i for i, c in enumerate(policy, 1) if c <= bound)
 
 
 def _pool(units: list[dict[str, Any]]) -> dict[str, Any]:
@@ -281,15 +273,16 @@ def run(out: Path, *, quick: bool = False, seeds: Sequence[int] = (0,), scenario
         rows += [("fig7-7", f"warm{warm}", i, c["seed"], v, k) for c in curves for i, (v, k) in
                  enumerate(zip(c["costs"], c["kinds"]))]
         mean_curve = np.mean([c["costs"] for c in curves], axis=0)
-        best = [min(v for v, k in zip(c["costs"], c["kinds"]) if k == "policy") for c in curves]
-        near = [trials_to_near_best(c["costs"], c["kinds"]) for c in curves]
+        policy = [[v for v, k in zip(c["costs"], c["kinds"]) if k == "policy"] for c in curves]
+        best = [min(p) for p in policy]
+        # the mean over a curve's policy trials: low when it comes down fast and stays down
+        level = [float(np.mean(p)) for p in policy]
         fig7.append({"warm_start": warm, "kinds": curves[0]["kinds"], "mean_curve": mean_curve.tolist(),
                      "costs_per_seed": {str(c["seed"]): c["costs"] for c in curves},
                      "best_policy_cost": float(min(v for v, k in zip(mean_curve, curves[0]["kinds"])
                                                    if k == "policy")),
                      "best_policy_cost_per_seed": best,
-                     "policy_trials_to_near_best": float(np.mean(near)),
-                     "policy_trials_to_near_best_per_seed": near,
+                     "mean_policy_cost": float(np.mean(level)), "mean_policy_cost_per_seed": level,
                      "best_policy_cost_across_seeds": seed_summary([{"mean": b, "solved_fraction": 0.0}
                                                                     for b in best])})
         progress(f"[{NAME}] fig 7-7, {warm} warm-start trial(s): total cost per trial "

@@ -71,8 +71,9 @@ THESIS: dict[str, dict[str, Any]] = {
         **{f"Fig. 7-7 best policy cost, {w} warm-start trial{'s' if w != 1 else ''}": "the same for 0, 1 and 2"
            for w in (0, 1, 2)},
         "Fig. 7-7 best policy cost, 2 minus 0 warm-start trials": "≈ 0 (the same value)",
-        **{f"Fig. 7-7 policy trials to within 10 % of the best, {w} warm-start trial{'s' if w != 1 else ''}":
-           "fewer with more warm starts" for w in (0, 1, 2)},
+        **{f"Fig. 7-7 mean cost of the policy trials, {w} warm-start trial{'s' if w != 1 else ''}":
+           "lower with warm starts (fewer iterations to a good solution)" for w in (0, 1, 2)},
+        "Fig. 7-7 mean cost of the policy trials, 2 minus 0 warm-start trials": "< 0",
     },
     "gp-training-scaling": {  # Section 5-1-1 / 8-1-2
         "largest multi-process time reduction [%]": "up to 40",
@@ -155,8 +156,8 @@ def _fig77(s: dict, warm: int, key: str) -> float | None:
     return next((r.get(key) for r in s.get("fig7_7", []) if r["warm_start"] == warm), None)
 
 
-def _fig77_gap(s: dict, a: int, b: int) -> float | None:
-    x, y = _fig77(s, a, "best_policy_cost"), _fig77(s, b, "best_policy_cost")
+def _fig77_gap(s: dict, a: int, b: int, key: str) -> float | None:
+    x, y = _fig77(s, a, key), _fig77(s, b, key)
     return x - y if x is not None and y is not None else None
 
 
@@ -213,9 +214,11 @@ OURS: dict[str, dict[str, Callable[[dict], Any]]] = {
         "variance-trial σ̂ at true σ = 0.02": lambda s: _sigma_hat(s, 0.02),
         **{f"Fig. 7-7 best policy cost, {w} warm-start trial{'s' if w != 1 else ''}":
            (lambda s, w=w: _fig77(s, w, "best_policy_cost")) for w in (0, 1, 2)},
-        "Fig. 7-7 best policy cost, 2 minus 0 warm-start trials": lambda s: _fig77_gap(s, 2, 0),
-        **{f"Fig. 7-7 policy trials to within 10 % of the best, {w} warm-start trial{'s' if w != 1 else ''}":
-           (lambda s, w=w: _fig77(s, w, "policy_trials_to_near_best")) for w in (0, 1, 2)},
+        "Fig. 7-7 best policy cost, 2 minus 0 warm-start trials": lambda s: _fig77_gap(s, 2, 0, "best_policy_cost"),
+        **{f"Fig. 7-7 mean cost of the policy trials, {w} warm-start trial{'s' if w != 1 else ''}":
+           (lambda s, w=w: _fig77(s, w, "mean_policy_cost")) for w in (0, 1, 2)},
+        "Fig. 7-7 mean cost of the policy trials, 2 minus 0 warm-start trials":
+            lambda s: _fig77_gap(s, 2, 0, "mean_policy_cost"),
     },
     "gp-training-scaling": {
         "largest multi-process time reduction [%]": lambda s: max(
@@ -275,8 +278,7 @@ def seed_views(s: dict) -> list[dict]:
                 v["apilco_better_fraction"] = (float(np.mean([r["apilco"]["mean"] < r["pilco"]["mean"]
                                                               for r in changed])) if changed else None)
                 v["fig7_7"] = [dict(r, best_policy_cost=r["best_policy_cost_per_seed"][i],
-                                    policy_trials_to_near_best=r.get("policy_trials_to_near_best_per_seed",
-                                                                     [None] * len(seeds))[i])
+                                    mean_policy_cost=r.get("mean_policy_cost_per_seed", [None] * len(seeds))[i])
                                for r in s.get("fig7_7", [])]
             elif name == "controller-choice":
                 runs = [r for r in s["runs"] if r["seed"] == seed]

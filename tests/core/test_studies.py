@@ -179,7 +179,8 @@ def test_apilco_vs_pilco_reuses_the_noise_policy(noise_dir):
     for r in s["fig7_7"]:
         k = r["warm_start"]
         assert r["kinds"] == ["warm_start"] * k + ["random"] * (2 - k) + ["policy"]
-        assert r["policy_trials_to_near_best_per_seed"] == [1]  # one policy trial: it is the best
+        only = [c for c, kind in zip(r["mean_curve"], r["kinds"]) if kind == "policy"]  # one seed, one policy trial
+        assert r["mean_policy_cost_per_seed"] == r["best_policy_cost_per_seed"] == only
     assert len(rows) == len(s["fig7_6"]) + 1 + 3 * 3
     for name in ("apilco-vs-pilco_fig7-6.png", "apilco-vs-pilco_fig7-7.png"):
         assert (noise_dir / name).stat().st_size > 1000
@@ -303,36 +304,29 @@ def test_report_gives_each_quantity_across_seeds_with_a_t_interval(tmp_path):
     assert one == "—"  # one controller: nothing to choose between
 
 
-def test_fig7_7_convergence_counts_policy_trials_to_within_ten_percent_of_the_best():
-    from ros2_pilco.experiments.apilco_vs_pilco import trials_to_near_best
-
-    kinds = ["random", "random"] + ["policy"] * 4
-    assert trials_to_near_best([1.0, 1.0, 30.0, 10.9, 12.0, 10.0], kinds) == 2  # 10.9 <= 1.1 * 10
-    assert trials_to_near_best([1.0, 1.0, 30.0, 11.1, 12.0, 10.0], kinds) == 4  # the initial trials don't count
-    assert trials_to_near_best([5.0, 5.0], ["policy", "policy"], within=0.0) == 1
-
-
 def test_report_gives_fig7_7_and_the_variance_trial_across_seeds():
     """A three-seed apilco-vs-pilco summary (made by hand): σ̂ of the variance trial alone, each
-    curve's best cost and convergence, and the paired 2 - 0 warm-start difference per seed."""
+    curve's best and mean policy cost, and the paired 2 - 0 warm-start differences per seed."""
     from ros2_pilco.experiments.report import OURS, across_seeds
 
-    def curve(warm, best, near):
+    def curve(warm, best, level):
         return {"warm_start": warm, "best_policy_cost": float(np.mean(best)), "best_policy_cost_per_seed": best,
-                "policy_trials_to_near_best": float(np.mean(near)), "policy_trials_to_near_best_per_seed": near}
+                "mean_policy_cost": float(np.mean(level)), "mean_policy_cost_per_seed": level}
 
     pilco = {"mean": 20.0, "per_seed_mean": [19.0, 20.0, 21.0]}
     s = {"experiment": "apilco-vs-pilco", "seeds": [1, 2, 3],
          "fig7_6": [{"sigma": 0.02, "pilco": pilco, "apilco": None, "variance_trial_sigma_hat": 0.0201,
                      "variance_trial_sigma_hat_per_seed": [0.0199, 0.0201, 0.0203]}],
-         "fig7_7": [curve(0, [12.0, 14.0, 16.0], [6, 7, 8]), curve(2, [11.0, 14.0, 14.0], [2, 3, 4])]}
+         "fig7_7": [curve(0, [12.0, 14.0, 16.0], [20.0, 25.0, 21.0]), curve(2, [11.0, 14.0, 14.0], [12.0, 15.0, 16.0])]}
     q = OURS["apilco-vs-pilco"]
     ours, per_seed = across_seeds(q["variance-trial σ̂ at true σ = 0.02"], s)
     assert ours.startswith("0.0201 ± ") and per_seed == "0.0199, 0.0201, 0.0203"
     ours, per_seed = across_seeds(q["Fig. 7-7 best policy cost, 2 minus 0 warm-start trials"], s)
     assert ours.startswith("-1 ± ") and per_seed == "-1, 0, -2"
-    ours, per_seed = across_seeds(q["Fig. 7-7 policy trials to within 10 % of the best, 2 warm-start trials"], s)
-    assert ours.startswith("3 ± ") and per_seed == "2, 3, 4"
+    ours, per_seed = across_seeds(q["Fig. 7-7 mean cost of the policy trials, 2 minus 0 warm-start trials"], s)
+    assert ours.startswith("-7.667 ± ") and per_seed == "-8, -10, -5"
+    ours, per_seed = across_seeds(q["Fig. 7-7 mean cost of the policy trials, 0 warm-start trials"], s)
+    assert ours.startswith("22 ± ") and per_seed == "20, 25, 21"
     assert across_seeds(q["Fig. 7-7 best policy cost, 1 warm-start trial"], s)[0] == "—"  # not run
 
 
