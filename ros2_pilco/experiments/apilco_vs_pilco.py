@@ -98,7 +98,7 @@ def kept_data(base: Learned, scn: Scenario) -> Dataset | None:
 
 
 def _point_world(scn: Scenario, sigma: float, seed: int) -> tuple[np.random.Generator, SimulatedSystem]:
-    """The generator and simulated cart-pole of one (σ, seed) point: its variance trial is
+    """The generator and simulated plant of one (σ, seed) point: its variance trial is
     the first trial on this system, so every unit of the point measures the same σ̂."""
     rng = np.random.default_rng([seed, int(round(sigma * 1e4)), 76])
     return rng, SimulatedSystem(scn, np.random.default_rng(rng.integers(2**63)),
