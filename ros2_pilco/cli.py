@@ -351,7 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
                         description="Every combination of the --set values is learned with every seed (as "
                                     "`ros2-pilco learn`); writes sweep.csv, sweep.json and sweep.png (success rate, "
-                                    "interaction time to solve and best cost per setting, with 95 %% intervals "
+                                    "interaction time to solve and best cost per setting, with 95 % intervals "
                                     "across seeds). Each run is one unit: an interrupted sweep resumes.")
     sp.add_argument("scenario", help="scenario name or YAML file")
     sp.add_argument("--set", action="append", metavar="KEY=V1,V2,...", required=True,
